@@ -1,0 +1,109 @@
+//! Grounders: observations → the grounding vector `c_t ∈ R^{d_g}` (eq:ct).
+
+use candle_core::{DType, Device, Tensor, Var};
+
+use crate::{Error, Result};
+
+/// A batch of observations as tensors, flattened over batch and time (`N = B·T`).
+///
+/// Fields a grounder does not read may be `None`.
+#[derive(Clone, Debug, Default)]
+pub struct ObsBatch {
+    /// Frames `[N, C, H, W]`, `f32` in `[0, 1]`.
+    pub pixels: Option<Tensor>,
+    /// State vectors `[N, d_s]`.
+    pub state: Option<Tensor>,
+    /// Windows of past states `[N, W, d_s]`, oldest first, ending at the current step.
+    pub window: Option<Tensor>,
+    /// Which window entries are real `[N, W]` (1) rather than padding before an episode start (0).
+    pub window_mask: Option<Tensor>,
+}
+
+impl ObsBatch {
+    /// The batch size `N`, from the first field present.
+    pub fn len(&self) -> Result<usize> {
+        match [&self.pixels, &self.state, &self.window].into_iter().flatten().next() {
+            Some(t) => Ok(t.dim(0)?),
+            None => Err(Error::invalid("ObsBatch", "holds no observations")),
+        }
+    }
+
+    /// Whether the batch holds no observations at all.
+    pub fn is_empty(&self) -> bool {
+        self.len().map(|n| n == 0).unwrap_or(true)
+    }
+
+    /// The device of the first field present (CPU when empty).
+    pub fn device(&self) -> Device {
+        [&self.pixels, &self.state, &self.window]
+            .into_iter()
+            .flatten()
+            .next()
+            .map(|t| t.device().clone())
+            .unwrap_or(Device::Cpu)
+    }
+}
+
+/// What a grounder reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GrounderInput {
+    /// Frames (`ObsBatch::pixels`).
+    Pixels,
+    /// The current state vector (`ObsBatch::state`).
+    State,
+    /// A window of W past states (`ObsBatch::window` and `window_mask`).
+    StateWindow {
+        /// The window length W.
+        window: usize,
+    },
+    /// Nothing: the output does not depend on the observation.
+    Nothing,
+}
+
+/// Turns observations into grounding vectors `c_t`.
+pub trait Grounder {
+    /// The grounding dimension `d_g`.
+    fn dim(&self) -> usize;
+    /// What the grounder reads.
+    fn input(&self) -> GrounderInput;
+    /// `c_t` for every observation, `[N, d_g]`.
+    fn ground(&self, obs: &ObsBatch) -> Result<Tensor>;
+    /// The variables the world-model optimiser trains (e.g. `W_proj` and the LayerNorm);
+    /// a frozen backbone's weights are never among them.
+    fn vars(&self) -> Vec<Var>;
+    /// Whether the part that reads observations never trains, so that its features can be
+    /// computed once per observation and cached.
+    fn is_frozen(&self) -> bool {
+        false
+    }
+}
+
+/// The trivial grounder: `c_t = 0`. Nothing is learned; compare `Constant` in girl-grounding.
+#[derive(Clone, Copy, Debug)]
+pub struct ZeroGrounder {
+    /// `d_g`.
+    pub dim: usize,
+}
+
+impl Grounder for ZeroGrounder {
+    fn dim(&self) -> usize {
+        self.dim
+    }
+
+    fn input(&self) -> GrounderInput {
+        GrounderInput::Nothing
+    }
+
+    fn ground(&self, obs: &ObsBatch) -> Result<Tensor> {
+        let n = obs.len()?;
+        Ok(Tensor::zeros((n, self.dim), DType::F32, &obs.device())?)
+    }
+
+    fn vars(&self) -> Vec<Var> {
+        Vec::new()
+    }
+
+    fn is_frozen(&self) -> bool {
+        true
+    }
+}
