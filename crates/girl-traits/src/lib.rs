@@ -15,6 +15,7 @@ mod evaluator;
 mod gaussian;
 mod grounder;
 mod mixture;
+pub mod nn;
 mod noise;
 mod prior;
 mod space;
