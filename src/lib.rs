@@ -1,3 +1,13 @@
-//! GIRL: the agent crate. The agent, replay and trainer land here; today it re-exports the parts.
+//! # girl
+//!
+//! The agent package of GIRL. Today it holds the replay buffer ([`replay`]) and atomic file
+//! writes ([`fsio`]); the agent, trainer and CLI build on them. The parts are re-exported:
+//! [`traits`] (girl-traits) and [`trust`] (girl-trust).
+
+mod error;
+pub mod fsio;
+pub mod replay;
+
+pub use error::{Error, Result};
 pub use girl_traits as traits;
 pub use girl_trust as trust;

@@ -49,7 +49,11 @@ fn check_pair(posterior: &DiagGaussian, members: &DiagGaussian) -> Result<()> {
     let pd = posterior.mean().dims();
     let md = members.mean().dims();
     if md.len() != pd.len() + 1 || &md[1..] != pd {
-        return Err(Error::shape("prior members (with the posterior's shape after K)", format!("[K, {pd:?}]"), md));
+        return Err(Error::shape(
+            "prior members (with the posterior's shape after K)",
+            format!("[K, {pd:?}]"),
+            md,
+        ));
     }
     Ok(())
 }
@@ -76,7 +80,12 @@ pub fn eig(members: &DiagGaussian, estimator: EigEstimator, noise: &mut Noise) -
 }
 
 /// RPL_t per position: `KL(q ‖ (1/K) Σ_k p_k)` for a posterior `[..., D]` and members `[K, ..., D]`.
-pub fn rpl(posterior: &DiagGaussian, members: &DiagGaussian, estimator: RplEstimator, noise: &mut Noise) -> Result<Tensor> {
+pub fn rpl(
+    posterior: &DiagGaussian,
+    members: &DiagGaussian,
+    estimator: RplEstimator,
+    noise: &mut Noise,
+) -> Result<Tensor> {
     check_pair(posterior, members)?;
     let mix = GaussianMixture::uniform(members.clone())?;
     match estimator {
@@ -90,10 +99,19 @@ pub fn rpl(posterior: &DiagGaussian, members: &DiagGaussian, estimator: RplEstim
 }
 
 /// RPL by Monte Carlo, with its standard error.
-pub fn rpl_mc(posterior: &DiagGaussian, mix: &GaussianMixture, samples: usize, noise: &mut Noise) -> Result<crate::McEstimate> {
+pub fn rpl_mc(
+    posterior: &DiagGaussian,
+    mix: &GaussianMixture,
+    samples: usize,
+    noise: &mut Noise,
+) -> Result<crate::McEstimate> {
     let mut dims = vec![samples];
     dims.extend_from_slice(posterior.mean().dims());
-    let eps = noise.randn(dims.as_slice(), posterior.mean().dtype(), posterior.mean().device())?;
+    let eps = noise.randn(
+        dims.as_slice(),
+        posterior.mean().dtype(),
+        posterior.mean().device(),
+    )?;
     let z = eps
         .broadcast_mul(&posterior.std().unsqueeze(0)?)?
         .broadcast_add(&posterior.mean().unsqueeze(0)?)?;
@@ -123,7 +141,10 @@ impl DriftStats {
         ensure_finite("EIG", self.eig)?;
         ensure_finite("RPL", self.rpl)?;
         if self.drift < 0.0 {
-            return Err(Error::invalid("drift E[Δ]", format!("{} is negative; a KL cannot be", self.drift)));
+            return Err(Error::invalid(
+                "drift E[Δ]",
+                format!("{} is negative; a KL cannot be", self.drift),
+            ));
         }
         Ok(())
     }
@@ -131,7 +152,10 @@ impl DriftStats {
     /// Means of per-position Δ, EIG and RPL tensors, as statistics.
     pub fn from_tensors(drift: &Tensor, eig: &Tensor, rpl: &Tensor, env_step: u64) -> Result<Self> {
         let mean = |t: &Tensor| -> Result<f64> {
-            Ok(t.flatten_all()?.to_dtype(candle_core::DType::F64)?.mean_all()?.to_scalar::<f64>()?)
+            Ok(t.flatten_all()?
+                .to_dtype(candle_core::DType::F64)?
+                .mean_all()?
+                .to_scalar::<f64>()?)
         };
         let stats = Self {
             drift: mean(drift)?,

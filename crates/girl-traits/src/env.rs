@@ -156,13 +156,21 @@ impl<E: Env> VecEnv<E> {
     /// Steps every env with its action and resets the ones that finished.
     pub fn step(&mut self, actions: &[Vec<f32>]) -> Result<VecStep> {
         if actions.len() != self.envs.len() {
-            return Err(Error::shape("VecEnv actions", self.envs.len(), actions.len()));
+            return Err(Error::shape(
+                "VecEnv actions",
+                self.envs.len(),
+                actions.len(),
+            ));
         }
         let mut steps = Vec::with_capacity(actions.len());
         let mut reset_obs = Vec::with_capacity(actions.len());
         for (env, action) in self.envs.iter_mut().zip(actions) {
             let step = env.step(action)?;
-            reset_obs.push(if step.done() { Some(env.reset(None)?.0) } else { None });
+            reset_obs.push(if step.done() {
+                Some(env.reset(None)?.0)
+            } else {
+                None
+            });
             steps.push(step);
         }
         Ok(VecStep { steps, reset_obs })
@@ -250,7 +258,9 @@ impl Env for LineEnv {
 
     fn step(&mut self, action: &[f32]) -> Result<Step> {
         if !self.live {
-            return Err(Error::NeedsReset { env: self.id().into() });
+            return Err(Error::NeedsReset {
+                env: self.id().into(),
+            });
         }
         let a = self.act_space.clip_action(self.id(), action)?;
         self.x = (self.x + 0.1 * a[0]).clamp(-1.0, 1.0);

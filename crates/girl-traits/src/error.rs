@@ -98,7 +98,11 @@ impl Error {
     }
 
     /// An [`Error::Shape`] from dims.
-    pub fn shape(what: impl Into<String>, expected: impl std::fmt::Debug, got: impl std::fmt::Debug) -> Self {
+    pub fn shape(
+        what: impl Into<String>,
+        expected: impl std::fmt::Debug,
+        got: impl std::fmt::Debug,
+    ) -> Self {
         Self::Shape {
             what: what.into(),
             expected: format!("{expected:?}"),

@@ -50,8 +50,15 @@ impl Evaluator for MeanReturn {
         let mut m = Metrics::new();
         m.insert("episodes".into(), n);
         m.insert("mean_return".into(), sum / n);
-        m.insert("mean_length".into(), episodes.iter().map(|e| e.length as f64).sum::<f64>() / n);
-        if let Some(successes) = episodes.iter().map(|e| e.success).collect::<Option<Vec<bool>>>() {
+        m.insert(
+            "mean_length".into(),
+            episodes.iter().map(|e| e.length as f64).sum::<f64>() / n,
+        );
+        if let Some(successes) = episodes
+            .iter()
+            .map(|e| e.success)
+            .collect::<Option<Vec<bool>>>()
+        {
             let s = successes.iter().filter(|s| **s).count() as f64;
             m.insert("success_rate".into(), s / n);
         }

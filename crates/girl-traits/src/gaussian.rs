@@ -73,7 +73,11 @@ impl DiagGaussian {
     pub fn from_params(params: &Tensor, min_std: f64) -> Result<Self> {
         let last = params.dim(D::Minus1)?;
         if last % 2 != 0 {
-            return Err(Error::shape("Gaussian parameters", "[..., 2D]", params.dims()));
+            return Err(Error::shape(
+                "Gaussian parameters",
+                "[..., 2D]",
+                params.dims(),
+            ));
         }
         let d = last / 2;
         let mean = params.narrow(D::Minus1, 0, d)?;
@@ -196,7 +200,10 @@ impl DiagGaussian {
     /// Stacks Gaussians of equal shape along a new leading-or-inner dimension.
     pub fn stack(items: &[DiagGaussian], dim: usize) -> Result<Self> {
         if items.is_empty() {
-            return Err(Error::invalid("DiagGaussian::stack", "no Gaussians to stack"));
+            return Err(Error::invalid(
+                "DiagGaussian::stack",
+                "no Gaussians to stack",
+            ));
         }
         let means: Vec<&Tensor> = items.iter().map(|g| &g.mean).collect();
         let stds: Vec<&Tensor> = items.iter().map(|g| &g.std).collect();

@@ -22,7 +22,11 @@ pub struct ObsBatch {
 impl ObsBatch {
     /// The batch size `N`, from the first field present.
     pub fn len(&self) -> Result<usize> {
-        match [&self.pixels, &self.state, &self.window].into_iter().flatten().next() {
+        match [&self.pixels, &self.state, &self.window]
+            .into_iter()
+            .flatten()
+            .next()
+        {
             Some(t) => Ok(t.dim(0)?),
             None => Err(Error::invalid("ObsBatch", "holds no observations")),
         }

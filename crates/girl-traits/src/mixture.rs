@@ -39,7 +39,11 @@ impl GaussianMixture {
     /// A uniform mixture of the members stacked along dim 0 of `members` (`[K, ..., D]`).
     pub fn uniform(members: DiagGaussian) -> Result<Self> {
         if members.batch_dims().is_empty() {
-            return Err(Error::shape("mixture members", "[K, ..., D]", members.mean().dims()));
+            return Err(Error::shape(
+                "mixture members",
+                "[K, ..., D]",
+                members.mean().dims(),
+            ));
         }
         let k = members.batch_dims()[0];
         if k == 0 {
@@ -60,7 +64,10 @@ impl GaussianMixture {
         }
         let sum: f64 = weights.iter().sum();
         if weights.iter().any(|w| !w.is_finite() || *w < 0.0) || (sum - 1.0).abs() > 1e-9 {
-            return Err(Error::invalid("mixture weights", format!("{weights:?} is not a distribution")));
+            return Err(Error::invalid(
+                "mixture weights",
+                format!("{weights:?} is not a distribution"),
+            ));
         }
         m.log_weights = weights.iter().map(|w| w.ln()).collect();
         Ok(m)
@@ -98,7 +105,11 @@ impl GaussianMixture {
         } else if x.rank() == member_rank {
             (x.clone(), false)
         } else {
-            return Err(Error::shape("mixture log_prob input", "[S, ..., D] or [..., D]", x.dims()));
+            return Err(Error::shape(
+                "mixture log_prob input",
+                "[S, ..., D] or [..., D]",
+                x.dims(),
+            ));
         };
         // x: [S, 1, ..., D] against members [1, K, ..., D] → per-member log-probs [S, K, ...].
         let lp = self.members.unsqueeze(0)?.log_prob(&x.unsqueeze(1)?)?;
@@ -206,7 +217,11 @@ pub fn mc_estimate(draws: &Tensor) -> Result<McEstimate> {
     if s < 2 {
         return Err(Error::invalid("Monte Carlo samples", "need at least 2"));
     }
-    let draws = if draws.dtype() == DType::F64 { draws.clone() } else { draws.to_dtype(DType::F32)? };
+    let draws = if draws.dtype() == DType::F64 {
+        draws.clone()
+    } else {
+        draws.to_dtype(DType::F32)?
+    };
     let mean = draws.mean(0)?;
     let centred = draws.broadcast_sub(&mean.unsqueeze(0)?)?;
     let var = (centred.sqr()?.sum(0)? / (s as f64 - 1.0))?;

@@ -12,7 +12,11 @@ use crate::{Error, Result};
 pub fn layer_norm(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
     let d = x.dim(D::Minus1)?;
     if weight.dims() != [d] || bias.dims() != [d] {
-        return Err(Error::shape("layer_norm weight/bias", [d], (weight.dims(), bias.dims())));
+        return Err(Error::shape(
+            "layer_norm weight/bias",
+            [d],
+            (weight.dims(), bias.dims()),
+        ));
     }
     let mean = x.mean_keepdim(D::Minus1)?;
     let centred = x.broadcast_sub(&mean)?;
@@ -28,7 +32,11 @@ pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Res
     let mut sq = 0.0f64;
     for v in vars {
         if let Some(g) = grads.get(v.as_tensor()) {
-            sq += g.sqr()?.sum_all()?.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
+            sq += g
+                .sqr()?
+                .sum_all()?
+                .to_dtype(candle_core::DType::F64)?
+                .to_scalar::<f64>()?;
         }
     }
     let norm = sq.sqrt();
@@ -65,11 +73,20 @@ mod tests {
         let mean = v.iter().sum::<f64>() / 4.0;
         let var = v.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / 4.0;
         assert!(mean.abs() < 1e-9 && (var - 1.0).abs() < 1e-4);
-        let loss = (y.sqr().unwrap() * Tensor::new(&[[1.0f64, 0.0, 0.0, 0.0]], &dev).unwrap()).unwrap().sum_all().unwrap();
+        let loss = (y.sqr().unwrap() * Tensor::new(&[[1.0f64, 0.0, 0.0, 0.0]], &dev).unwrap())
+            .unwrap()
+            .sum_all()
+            .unwrap();
         let grads = loss.backward().unwrap();
         for var in [&x, &w, &b] {
             let g = grads.get(var.as_tensor()).expect("gradient present");
-            let s = g.abs().unwrap().sum_all().unwrap().to_scalar::<f64>().unwrap();
+            let s = g
+                .abs()
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f64>()
+                .unwrap();
             assert!(s > 0.0);
         }
     }
@@ -78,9 +95,12 @@ mod tests {
     fn clipping_bounds_the_global_norm() {
         let dev = Device::Cpu;
         let a = Var::from_tensor(&Tensor::new(&[3.0f64, 4.0], &dev).unwrap()).unwrap();
-        let loss = (a.as_tensor().sqr().unwrap() * 0.5).unwrap().sum_all().unwrap(); // grad = a
+        let loss = (a.as_tensor().sqr().unwrap() * 0.5)
+            .unwrap()
+            .sum_all()
+            .unwrap(); // grad = a
         let mut grads = loss.backward().unwrap();
-        let before = clip_grad_norm(&mut grads, &[a.clone()], 1.0).unwrap();
+        let before = clip_grad_norm(&mut grads, std::slice::from_ref(&a), 1.0).unwrap();
         assert!((before - 5.0).abs() < 1e-12);
         let g = grads.get(a.as_tensor()).unwrap().to_vec1::<f64>().unwrap();
         let after = (g[0] * g[0] + g[1] * g[1]).sqrt();

@@ -42,7 +42,12 @@ impl Noise {
     }
 
     /// A tensor of i.i.d. N(0, 1) draws with the given shape, dtype and device.
-    pub fn randn(&mut self, shape: impl Into<Shape>, dtype: DType, device: &Device) -> Result<Tensor> {
+    pub fn randn(
+        &mut self,
+        shape: impl Into<Shape>,
+        dtype: DType,
+        device: &Device,
+    ) -> Result<Tensor> {
         let shape = shape.into();
         let n = shape.elem_count();
         let data: Vec<f64> = (0..n).map(|_| self.rng.sample(StandardNormal)).collect();
@@ -50,7 +55,12 @@ impl Noise {
     }
 
     /// A tensor of i.i.d. U[0, 1) draws.
-    pub fn rand(&mut self, shape: impl Into<Shape>, dtype: DType, device: &Device) -> Result<Tensor> {
+    pub fn rand(
+        &mut self,
+        shape: impl Into<Shape>,
+        dtype: DType,
+        device: &Device,
+    ) -> Result<Tensor> {
         let shape = shape.into();
         let n = shape.elem_count();
         let data: Vec<f64> = (0..n).map(|_| self.rng.random::<f64>()).collect();
@@ -84,9 +94,17 @@ mod tests {
         let mut a = Noise::new(7);
         let _ = a.randn(10, DType::F64, &Device::Cpu).unwrap();
         let state = a.state();
-        let x = a.randn(5, DType::F64, &Device::Cpu).unwrap().to_vec1::<f64>().unwrap();
+        let x = a
+            .randn(5, DType::F64, &Device::Cpu)
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap();
         let mut b = Noise::from_state(&state);
-        let y = b.randn(5, DType::F64, &Device::Cpu).unwrap().to_vec1::<f64>().unwrap();
+        let y = b
+            .randn(5, DType::F64, &Device::Cpu)
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap();
         assert_eq!(x, y);
     }
 }

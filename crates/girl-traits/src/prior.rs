@@ -37,7 +37,11 @@ impl Prior for StandardNormalPrior {
 
     fn members(&self, h: &Tensor, c: &Tensor) -> Result<DiagGaussian> {
         if h.rank() != 2 || c.rank() != 2 || h.dim(0)? != c.dim(0)? {
-            return Err(Error::shape("prior inputs h [N, d_h] and c [N, d_g]", "matching N", (h.dims(), c.dims())));
+            return Err(Error::shape(
+                "prior inputs h [N, d_h] and c [N, d_g]",
+                "matching N",
+                (h.dims(), c.dims()),
+            ));
         }
         let n = h.dim(0)?;
         let mean = Tensor::zeros((1, n, self.dim), h.dtype(), h.device())?;

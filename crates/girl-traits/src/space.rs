@@ -19,11 +19,17 @@ impl BoxSpace {
             return Err(Error::shape("BoxSpace high", low.len(), high.len()));
         }
         if low.is_empty() {
-            return Err(Error::invalid("BoxSpace", "must have at least one dimension"));
+            return Err(Error::invalid(
+                "BoxSpace",
+                "must have at least one dimension",
+            ));
         }
         for (i, (l, h)) in low.iter().zip(&high).enumerate() {
             if l.is_nan() || h.is_nan() || l > h {
-                return Err(Error::invalid("BoxSpace", format!("dimension {i}: low {l} > high {h} or NaN")));
+                return Err(Error::invalid(
+                    "BoxSpace",
+                    format!("dimension {i}: low {l} > high {h} or NaN"),
+                ));
             }
         }
         Ok(Self { low, high })
@@ -51,7 +57,11 @@ impl BoxSpace {
 
     /// Whether `x` has the right length and lies in the box.
     pub fn contains(&self, x: &[f32]) -> bool {
-        x.len() == self.dim() && x.iter().zip(&self.low).zip(&self.high).all(|((v, l), h)| v >= l && v <= h)
+        x.len() == self.dim()
+            && x.iter()
+                .zip(&self.low)
+                .zip(&self.high)
+                .all(|((v, l), h)| v >= l && v <= h)
     }
 
     /// Checks length and finiteness of an action and returns it clipped into the box.
@@ -60,7 +70,11 @@ impl BoxSpace {
     /// error, a finite value outside the bounds is clipped (as dm_control does).
     pub fn clip_action(&self, env: &str, action: &[f32]) -> Result<Vec<f32>> {
         if action.len() != self.dim() {
-            return Err(Error::shape(format!("action for {env}"), [self.dim()], [action.len()]));
+            return Err(Error::shape(
+                format!("action for {env}"),
+                [self.dim()],
+                [action.len()],
+            ));
         }
         if let Some(bad) = action.iter().find(|a| !a.is_finite()) {
             return Err(Error::NonFinite {
@@ -85,7 +99,8 @@ impl BoxSpace {
                 if l.is_finite() && h.is_finite() {
                     l + (h - l) * rng.random::<f32>()
                 } else {
-                    rng.sample::<f32, _>(rand_distr::StandardNormal).clamp(*l, *h)
+                    rng.sample::<f32, _>(rand_distr::StandardNormal)
+                        .clamp(*l, *h)
                 }
             })
             .collect()

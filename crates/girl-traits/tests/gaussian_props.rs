@@ -3,7 +3,9 @@
 //! Monte Carlo comparisons use seeded noise and allow `MC_SIGMAS` standard errors.
 
 use candle_core::{Device, Tensor};
-use girl_traits::{drift, eig, rpl, rpl_mc, DiagGaussian, EigEstimator, GaussianMixture, Noise, RplEstimator};
+use girl_traits::{
+    drift, eig, rpl, rpl_mc, DiagGaussian, EigEstimator, GaussianMixture, Noise, RplEstimator,
+};
 use proptest::prelude::*;
 
 const MC_SIGMAS: f64 = 6.0;
@@ -18,7 +20,7 @@ fn gaussian(mean: &[f64], std: &[f64]) -> DiagGaussian {
 }
 
 /// K members stacked `[K, 1, d]`.
-fn members(params: &[(Vec<f64>, Vec<f64>)]) -> DiagGaussian {
+fn members(params: &[Params]) -> DiagGaussian {
     let gs: Vec<DiagGaussian> = params.iter().map(|(m, s)| gaussian(m, s)).collect();
     DiagGaussian::stack(&gs, 0).unwrap()
 }
@@ -27,15 +29,21 @@ fn scalar(t: &Tensor) -> f64 {
     t.flatten_all().unwrap().to_vec1::<f64>().unwrap()[0]
 }
 
-fn params(d: usize) -> impl Strategy<Value = (Vec<f64>, Vec<f64>)> {
-    (prop::collection::vec(-3.0f64..3.0, d), prop::collection::vec(0.3f64..2.5, d))
+/// A Gaussian's (mean, std) parameters.
+type Params = (Vec<f64>, Vec<f64>);
+
+fn params(d: usize) -> impl Strategy<Value = Params> {
+    (
+        prop::collection::vec(-3.0f64..3.0, d),
+        prop::collection::vec(0.3f64..2.5, d),
+    )
 }
 
-fn pair() -> impl Strategy<Value = ((Vec<f64>, Vec<f64>), (Vec<f64>, Vec<f64>))> {
+fn pair() -> impl Strategy<Value = (Params, Params)> {
     (1usize..=4).prop_flat_map(|d| (params(d), params(d)))
 }
 
-fn ensemble() -> impl Strategy<Value = Vec<(Vec<f64>, Vec<f64>)>> {
+fn ensemble() -> impl Strategy<Value = Vec<Params>> {
     (1usize..=5, 1usize..=3).prop_flat_map(|(k, d)| prop::collection::vec(params(d), k))
 }
 

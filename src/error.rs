@@ -1,0 +1,69 @@
+//! The error type of the `girl` package.
+
+use std::path::PathBuf;
+
+/// Errors of the agent, replay, trainer and checkpoints.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// From the trait layer (shapes, NaN, bad configs).
+    #[error(transparent)]
+    Traits(#[from] girl_traits::Error),
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A saved file exists but is not what it should be (truncated, wrong layout, bad JSON).
+    #[error("{path} is corrupt or incompatible: {reason}")]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The replay would not fit in the memory budget.
+    #[error("replay of {capacity} steps needs {need} bytes but the budget is {budget} bytes; lower the capacity to at most {fits} steps or raise the budget")]
+    ReplayTooLarge {
+        /// Requested capacity in steps.
+        capacity: usize,
+        /// Bytes the full replay needs.
+        need: u64,
+        /// Bytes available.
+        budget: u64,
+        /// The largest capacity that fits.
+        fits: u64,
+    },
+    /// The replay holds fewer steps than one sampled window needs.
+    #[error("replay holds {len} steps, a window needs {need}")]
+    NotEnoughData {
+        /// Steps stored.
+        len: usize,
+        /// Steps one window needs.
+        need: usize,
+    },
+}
+
+impl Error {
+    /// An [`Error::Io`] for `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// An [`Error::Corrupt`] for `path`.
+    pub fn corrupt(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
+        Self::Corrupt {
+            path: path.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// The result type of the `girl` package.
+pub type Result<T, E = Error> = std::result::Result<T, E>;

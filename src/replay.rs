@@ -1,0 +1,569 @@
+//! The replay: a ring of steps stored column by column, sampled as B × T windows, persisted to
+//! disk in chunks.
+//!
+//! Row `g` (the g-th step ever pushed) holds the observation `o_t`, the action `a_{t−1}` that
+//! led to it (zeros at an episode start), the reward `r_t` that came with it, `is_first_t`,
+//! `is_terminal_t`, the task index, and optionally cached grounding features `Φ(o_t)` of a
+//! frozen backbone. Row `g` lives at slot `g mod capacity`, so a replay rebuilt from its chunks
+//! is slot-for-slot the one that was saved and a resumed run samples exactly the same windows.
+//!
+//! Sampling draws window starts uniformly over the stored rows, in O(B·T) whatever the capacity.
+//! Windows may span an episode boundary: the boundary's `is_first` flag tells the world model to
+//! reset its state there; and the first row of every window is marked `is_first`, since the
+//! model starts each window from a zero state.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use girl_traits::{Error as TraitsError, PixelSpace};
+use rand::Rng;
+use safetensors::tensor::{Dtype, TensorView};
+use serde::{Deserialize, Serialize};
+
+use crate::fsio::{atomic_write, read};
+use crate::{Error, Result};
+
+/// What one stored step contains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StepLayout {
+    /// State-vector length (0: no states).
+    pub state_dim: usize,
+    /// Frame shape, when pixels are stored (as `u8`).
+    pub pixels: Option<PixelSpace>,
+    /// Action length.
+    pub action_dim: usize,
+    /// Cached feature length (0: none).
+    pub feature_dim: usize,
+}
+
+impl StepLayout {
+    /// Bytes one step takes in memory.
+    pub fn bytes_per_step(&self) -> u64 {
+        let floats = self.state_dim + self.action_dim + self.feature_dim + 1; // + reward
+        let pixels = self.pixels.map_or(0, |p| p.len());
+        (4 * floats + pixels + 2 + 4) as u64 // + first, terminal flags, task index
+    }
+}
+
+/// Replay settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReplayConfig {
+    /// Steps kept (the paper: 2·10⁶).
+    pub capacity: usize,
+    /// Steps per file on disk.
+    pub chunk_steps: usize,
+    /// Memory the replay may use, in bytes; `None`: 80 % of the memory available now.
+    pub memory_budget: Option<u64>,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self {
+            capacity: 2_000_000,
+            chunk_steps: 4096,
+            memory_budget: None,
+        }
+    }
+}
+
+/// One step to store.
+#[derive(Clone, Copy, Debug)]
+pub struct StepRecord<'a> {
+    /// `o_t`'s state vector.
+    pub state: Option<&'a [f32]>,
+    /// `o_t`'s frame, HWC bytes.
+    pub pixels: Option<&'a [u8]>,
+    /// `a_{t−1}` (zeros at an episode start).
+    pub action: &'a [f32],
+    /// `r_t`.
+    pub reward: f32,
+    /// Whether `o_t` starts an episode.
+    pub is_first: bool,
+    /// Whether `o_t` is terminal (not merely truncated).
+    pub is_terminal: bool,
+    /// Task index (0 in single-task runs).
+    pub task: u32,
+    /// Cached features of `o_t`.
+    pub features: Option<&'a [f32]>,
+}
+
+/// A sampled batch of B windows of T steps, each field row-major `[B, T, ...]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Batch {
+    /// B.
+    pub batch: usize,
+    /// T.
+    pub seq: usize,
+    /// `[B, T, state_dim]`.
+    pub states: Vec<f32>,
+    /// `[B, T, H, W, C]`.
+    pub pixels: Vec<u8>,
+    /// `[B, T, action_dim]`.
+    pub actions: Vec<f32>,
+    /// `[B, T]`.
+    pub rewards: Vec<f32>,
+    /// `[B, T]`, 1 where the model must reset (episode starts and each window's first step).
+    pub is_first: Vec<f32>,
+    /// `[B, T]`.
+    pub is_terminal: Vec<f32>,
+    /// `[B, T]`.
+    pub tasks: Vec<u32>,
+    /// `[B, T, feature_dim]`.
+    pub features: Vec<f32>,
+}
+
+#[derive(Clone, Debug, Default, PartialEq)]
+struct Columns {
+    states: Vec<f32>,
+    pixels: Vec<u8>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    first: Vec<u8>,
+    terminal: Vec<u8>,
+    tasks: Vec<u32>,
+    features: Vec<f32>,
+}
+
+/// What `manifest.json` in a replay directory records.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+struct Manifest {
+    layout: StepLayout,
+    capacity: usize,
+    chunk_steps: usize,
+    total: u64,
+}
+
+/// The replay buffer.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Replay {
+    layout: StepLayout,
+    config: ReplayConfig,
+    cols: Columns,
+    total: u64,
+    saved_chunks: u64,
+}
+
+fn available_memory() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+impl Replay {
+    /// An empty replay, after checking that a full one fits the memory budget.
+    pub fn new(layout: StepLayout, config: ReplayConfig) -> Result<Self> {
+        if config.capacity == 0 || config.chunk_steps == 0 {
+            return Err(TraitsError::invalid(
+                "replay",
+                "capacity and chunk_steps must be positive",
+            )
+            .into());
+        }
+        if layout.action_dim == 0 {
+            return Err(
+                TraitsError::invalid("replay layout", "action_dim must be positive").into(),
+            );
+        }
+        let per = layout.bytes_per_step();
+        let need = per * config.capacity as u64;
+        if let Some(budget) = config
+            .memory_budget
+            .or_else(|| available_memory().map(|m| m / 10 * 8))
+        {
+            if need > budget {
+                return Err(Error::ReplayTooLarge {
+                    capacity: config.capacity,
+                    need,
+                    budget,
+                    fits: budget / per,
+                });
+            }
+        }
+        Ok(Self {
+            layout,
+            config,
+            cols: Columns::default(),
+            total: 0,
+            saved_chunks: 0,
+        })
+    }
+
+    /// The step layout.
+    pub fn layout(&self) -> &StepLayout {
+        &self.layout
+    }
+
+    /// Steps stored now (at most the capacity).
+    pub fn len(&self) -> usize {
+        self.total.min(self.config.capacity as u64) as usize
+    }
+
+    /// Whether nothing is stored.
+    pub fn is_empty(&self) -> bool {
+        self.total == 0
+    }
+
+    /// Steps pushed since the replay began (including overwritten ones).
+    pub fn total(&self) -> u64 {
+        self.total
+    }
+
+    /// Appends one step, overwriting the oldest when full. Shapes and finiteness are checked.
+    pub fn push(&mut self, rec: &StepRecord<'_>) -> Result<()> {
+        let l = self.layout;
+        let check = |what: &str, got: Option<usize>, want: usize| -> Result<()> {
+            let got = got.unwrap_or(0);
+            if got != want {
+                return Err(TraitsError::shape(format!("replay {what}"), want, got).into());
+            }
+            Ok(())
+        };
+        check("state", rec.state.map(<[f32]>::len), l.state_dim)?;
+        check(
+            "pixels",
+            rec.pixels.map(<[u8]>::len),
+            l.pixels.map_or(0, |p| p.len()),
+        )?;
+        check("action", Some(rec.action.len()), l.action_dim)?;
+        check("features", rec.features.map(<[f32]>::len), l.feature_dim)?;
+        let floats = rec
+            .state
+            .unwrap_or(&[])
+            .iter()
+            .chain(rec.action)
+            .chain(rec.features.unwrap_or(&[]));
+        if let Some(v) = floats
+            .chain(std::iter::once(&rec.reward))
+            .find(|v| !v.is_finite())
+        {
+            return Err(TraitsError::NonFinite {
+                what: format!("replay step {}", self.total),
+                value: f64::from(*v),
+            }
+            .into());
+        }
+        let slot = (self.total % self.config.capacity as u64) as usize;
+        let c = &mut self.cols;
+        if slot == c.rewards.len() {
+            c.states.extend_from_slice(rec.state.unwrap_or(&[]));
+            c.pixels.extend_from_slice(rec.pixels.unwrap_or(&[]));
+            c.actions.extend_from_slice(rec.action);
+            c.rewards.push(rec.reward);
+            c.first.push(u8::from(rec.is_first));
+            c.terminal.push(u8::from(rec.is_terminal));
+            c.tasks.push(rec.task);
+            c.features.extend_from_slice(rec.features.unwrap_or(&[]));
+        } else {
+            let put = |dst: &mut [f32], src: Option<&[f32]>, n: usize| {
+                if n > 0 {
+                    dst[slot * n..(slot + 1) * n].copy_from_slice(src.unwrap_or(&[]));
+                }
+            };
+            put(&mut c.states, rec.state, l.state_dim);
+            put(&mut c.actions, Some(rec.action), l.action_dim);
+            put(&mut c.features, rec.features, l.feature_dim);
+            if let (Some(p), Some(px)) = (l.pixels, rec.pixels) {
+                c.pixels[slot * p.len()..(slot + 1) * p.len()].copy_from_slice(px);
+            }
+            c.rewards[slot] = rec.reward;
+            c.first[slot] = u8::from(rec.is_first);
+            c.terminal[slot] = u8::from(rec.is_terminal);
+            c.tasks[slot] = rec.task;
+        }
+        self.total += 1;
+        Ok(())
+    }
+
+    /// B windows of T consecutive steps with uniformly drawn starts.
+    pub fn sample(&self, batch: usize, seq: usize, rng: &mut impl Rng) -> Result<Batch> {
+        if batch == 0 || seq == 0 {
+            return Err(TraitsError::invalid(
+                "replay sample",
+                "batch and sequence length must be positive",
+            )
+            .into());
+        }
+        let len = self.len();
+        if len < seq {
+            return Err(Error::NotEnoughData { len, need: seq });
+        }
+        let oldest = self.total - len as u64;
+        let starts = (len - seq + 1) as u64;
+        let l = self.layout;
+        let px = l.pixels.map_or(0, |p| p.len());
+        let n = batch * seq;
+        let mut out = Batch {
+            batch,
+            seq,
+            states: Vec::with_capacity(n * l.state_dim),
+            pixels: Vec::with_capacity(n * px),
+            actions: Vec::with_capacity(n * l.action_dim),
+            rewards: Vec::with_capacity(n),
+            is_first: Vec::with_capacity(n),
+            is_terminal: Vec::with_capacity(n),
+            tasks: Vec::with_capacity(n),
+            features: Vec::with_capacity(n * l.feature_dim),
+        };
+        let cap = self.config.capacity as u64;
+        let c = &self.cols;
+        for _ in 0..batch {
+            let start = oldest + rng.random_range(0..starts);
+            for t in 0..seq as u64 {
+                let s = ((start + t) % cap) as usize;
+                out.states
+                    .extend_from_slice(&c.states[s * l.state_dim..(s + 1) * l.state_dim]);
+                out.pixels
+                    .extend_from_slice(&c.pixels[s * px..(s + 1) * px]);
+                out.actions
+                    .extend_from_slice(&c.actions[s * l.action_dim..(s + 1) * l.action_dim]);
+                out.features
+                    .extend_from_slice(&c.features[s * l.feature_dim..(s + 1) * l.feature_dim]);
+                out.rewards.push(c.rewards[s]);
+                out.is_first
+                    .push(if t == 0 { 1.0 } else { f32::from(c.first[s]) });
+                out.is_terminal.push(f32::from(c.terminal[s]));
+                out.tasks.push(c.tasks[s]);
+            }
+        }
+        Ok(out)
+    }
+
+    fn chunk_name(k: u64) -> String {
+        format!("chunk-{k:010}.safetensors")
+    }
+
+    /// Rows `[from, to)` (global indices, all stored) as a safetensors file.
+    fn encode_rows(&self, from: u64, to: u64) -> Result<Vec<u8>> {
+        let l = self.layout;
+        let px = l.pixels.map_or(0, |p| p.len());
+        let cap = self.config.capacity as u64;
+        let rows = (to - from) as usize;
+        let mut cols = Columns::default();
+        for g in from..to {
+            let s = (g % cap) as usize;
+            let c = &self.cols;
+            cols.states
+                .extend_from_slice(&c.states[s * l.state_dim..(s + 1) * l.state_dim]);
+            cols.pixels
+                .extend_from_slice(&c.pixels[s * px..(s + 1) * px]);
+            cols.actions
+                .extend_from_slice(&c.actions[s * l.action_dim..(s + 1) * l.action_dim]);
+            cols.features
+                .extend_from_slice(&c.features[s * l.feature_dim..(s + 1) * l.feature_dim]);
+            cols.rewards.push(c.rewards[s]);
+            cols.first.push(c.first[s]);
+            cols.terminal.push(c.terminal[s]);
+            cols.tasks.push(c.tasks[s]);
+        }
+        let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let u32s = |v: &[u32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let owned: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
+            (
+                "states",
+                Dtype::F32,
+                vec![rows, l.state_dim],
+                f32s(&cols.states),
+            ),
+            ("pixels", Dtype::U8, vec![rows, px], cols.pixels),
+            (
+                "actions",
+                Dtype::F32,
+                vec![rows, l.action_dim],
+                f32s(&cols.actions),
+            ),
+            (
+                "features",
+                Dtype::F32,
+                vec![rows, l.feature_dim],
+                f32s(&cols.features),
+            ),
+            ("rewards", Dtype::F32, vec![rows], f32s(&cols.rewards)),
+            ("first", Dtype::U8, vec![rows], cols.first),
+            ("terminal", Dtype::U8, vec![rows], cols.terminal),
+            ("tasks", Dtype::U32, vec![rows], u32s(&cols.tasks)),
+        ];
+        let views = owned
+            .iter()
+            .map(|(n, d, s, b)| TensorView::new(*d, s.clone(), b).map(|v| (n.to_string(), v)))
+            .collect::<std::result::Result<Vec<_>, _>>()
+            .map_err(|e| TraitsError::external("replay chunk encoding", e))?;
+        let mut meta = HashMap::new();
+        meta.insert("first_row".to_string(), from.to_string());
+        safetensors::tensor::serialize(views, Some(meta))
+            .map_err(|e| TraitsError::external("replay chunk encoding", e).into())
+    }
+
+    /// Saves to `dir`: complete chunks not yet on disk (immutable files), the partial last chunk,
+    /// and `manifest.json`, each written atomically; chunk files that fell out of the ring are
+    /// removed. Cost is proportional to the steps added since the last save.
+    pub fn save(&mut self, dir: &Path) -> Result<()> {
+        let cs = self.config.chunk_steps as u64;
+        let oldest = self.total - self.len() as u64;
+        let complete = self.total / cs;
+        for k in self.saved_chunks.max(oldest / cs)..complete {
+            let from = (k * cs).max(oldest);
+            let bytes = self.encode_rows(from, (k + 1) * cs)?;
+            atomic_write(&dir.join(Self::chunk_name(k)), &bytes)?;
+        }
+        self.saved_chunks = complete;
+        let tail = self.encode_rows((complete * cs).max(oldest), self.total)?;
+        atomic_write(&dir.join("tail.safetensors"), &tail)?;
+        let manifest = Manifest {
+            layout: self.layout,
+            capacity: self.config.capacity,
+            chunk_steps: self.config.chunk_steps,
+            total: self.total,
+        };
+        let json = serde_json::to_vec_pretty(&manifest)
+            .map_err(|e| TraitsError::external("replay manifest", e))?;
+        atomic_write(&dir.join("manifest.json"), &json)?;
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for e in entries.flatten() {
+                let name = e.file_name().to_string_lossy().to_string();
+                if let Some(k) = name
+                    .strip_prefix("chunk-")
+                    .and_then(|s| s.strip_suffix(".safetensors"))
+                    .and_then(|s| s.parse::<u64>().ok())
+                {
+                    if (k + 1) * cs <= oldest {
+                        let _ = std::fs::remove_file(e.path());
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Rebuilds a replay saved by [`Replay::save`]; the layout and chunk size must match, the
+    /// capacity comes from `config` (it must be the saved one for an exact resume).
+    pub fn load(dir: &Path, layout: StepLayout, config: ReplayConfig) -> Result<Self> {
+        let mpath = dir.join("manifest.json");
+        let manifest: Manifest = serde_json::from_slice(&read(&mpath)?)
+            .map_err(|e| Error::corrupt(&mpath, e.to_string()))?;
+        if manifest.layout != layout
+            || manifest.chunk_steps != config.chunk_steps
+            || manifest.capacity != config.capacity
+        {
+            return Err(Error::corrupt(
+                &mpath,
+                format!("saved {manifest:?} does not match layout {layout:?} and {config:?}"),
+            ));
+        }
+        let mut replay = Self::new(layout, config)?;
+        let cs = replay.config.chunk_steps as u64;
+        let len = manifest.total.min(replay.config.capacity as u64);
+        let oldest = manifest.total - len;
+        replay.total = oldest;
+        if oldest > 0 {
+            // slots are g mod capacity: size the columns for the full ring first
+            let cap = replay.config.capacity;
+            let px = layout.pixels.map_or(0, |p| p.len());
+            let c = &mut replay.cols;
+            c.states.resize(cap * layout.state_dim, 0.0);
+            c.pixels.resize(cap * px, 0);
+            c.actions.resize(cap * layout.action_dim, 0.0);
+            c.features.resize(cap * layout.feature_dim, 0.0);
+            c.rewards.resize(cap, 0.0);
+            c.first.resize(cap, 0);
+            c.terminal.resize(cap, 0);
+            c.tasks.resize(cap, 0);
+        }
+        let complete = manifest.total / cs;
+        let mut files: Vec<_> = (oldest / cs..complete)
+            .map(|k| dir.join(Self::chunk_name(k)))
+            .collect();
+        files.push(dir.join("tail.safetensors"));
+        for path in files {
+            replay.push_file(&path, layout)?;
+        }
+        if replay.total != manifest.total {
+            return Err(Error::corrupt(
+                &mpath,
+                format!(
+                    "chunks hold {} steps, manifest says {}",
+                    replay.total, manifest.total
+                ),
+            ));
+        }
+        replay.saved_chunks = complete;
+        Ok(replay)
+    }
+
+    fn push_file(&mut self, path: &Path, layout: StepLayout) -> Result<()> {
+        let bytes = read(path)?;
+        let st = safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| Error::corrupt(path, e.to_string()))?;
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
+            .map_err(|e| Error::corrupt(path, e.to_string()))?;
+        let first_row: u64 = meta
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get("first_row"))
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| Error::corrupt(path, "no first_row metadata"))?;
+        if first_row > self.total {
+            return Err(Error::corrupt(
+                path,
+                format!("starts at row {first_row}, expected {}", self.total),
+            ));
+        }
+        let get = |name: &str| {
+            st.tensor(name)
+                .map_err(|e| Error::corrupt(path, format!("tensor `{name}`: {e}")))
+        };
+        let f32s = |b: &[u8]| {
+            b.chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect::<Vec<f32>>()
+        };
+        let rewards = f32s(get("rewards")?.data());
+        let rows = rewards.len();
+        let states = f32s(get("states")?.data());
+        let actions = f32s(get("actions")?.data());
+        let features = f32s(get("features")?.data());
+        let pixels = get("pixels")?.data().to_vec();
+        let first = get("first")?.data().to_vec();
+        let terminal = get("terminal")?.data().to_vec();
+        let tasks: Vec<u32> = get("tasks")?
+            .data()
+            .chunks_exact(4)
+            .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        let px = layout.pixels.map_or(0, |p| p.len());
+        if states.len() != rows * layout.state_dim
+            || actions.len() != rows * layout.action_dim
+            || features.len() != rows * layout.feature_dim
+            || pixels.len() != rows * px
+            || first.len() != rows
+            || terminal.len() != rows
+            || tasks.len() != rows
+        {
+            return Err(Error::corrupt(
+                path,
+                "column lengths disagree with the layout",
+            ));
+        }
+        let skip = (self.total - first_row) as usize;
+        for r in skip..rows {
+            let slice = |v: &[f32], n: usize| (n > 0).then(|| v[r * n..(r + 1) * n].to_vec());
+            let (s, a, f) = (
+                slice(&states, layout.state_dim),
+                slice(&actions, layout.action_dim),
+                slice(&features, layout.feature_dim),
+            );
+            self.push(&StepRecord {
+                state: s.as_deref(),
+                pixels: (px > 0).then(|| &pixels[r * px..(r + 1) * px]),
+                action: a.as_deref().unwrap_or(&[]),
+                reward: rewards[r],
+                is_first: first[r] != 0,
+                is_terminal: terminal[r] != 0,
+                task: tasks[r],
+                features: f.as_deref(),
+            })?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,184 @@
+//! The replay: shapes, window sampling rules, capacity, memory budget, and exact resume from disk.
+
+use girl::replay::{Replay, ReplayConfig, StepLayout, StepRecord};
+use girl::Error;
+use girl_traits::PixelSpace;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn layout() -> StepLayout {
+    StepLayout {
+        state_dim: 3,
+        pixels: Some(PixelSpace {
+            height: 2,
+            width: 2,
+            channels: 3,
+        }),
+        action_dim: 2,
+        feature_dim: 4,
+    }
+}
+
+fn cfg(capacity: usize) -> ReplayConfig {
+    ReplayConfig {
+        capacity,
+        chunk_steps: 16,
+        memory_budget: Some(1 << 30),
+    }
+}
+
+/// Pushes step `g` of a stream of episodes of length 7; every field encodes `g`.
+fn push(r: &mut Replay, g: u64) {
+    let v = g as f32;
+    let px = [(g % 251) as u8; 12];
+    r.push(&StepRecord {
+        state: Some(&[v, v + 0.5, -v]),
+        pixels: Some(&px),
+        action: &[v, 1.0],
+        reward: v * 0.1,
+        is_first: g % 7 == 0,
+        is_terminal: g % 7 == 6,
+        task: (g % 3) as u32,
+        features: Some(&[v; 4]),
+    })
+    .unwrap();
+}
+
+fn tmpdir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("girl-replay-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn windows_are_consecutive_and_flag_their_first_step() {
+    let mut r = Replay::new(layout(), cfg(100)).unwrap();
+    for g in 0..250 {
+        push(&mut r, g);
+    }
+    assert_eq!(r.len(), 100);
+    let b = r.sample(8, 10, &mut ChaCha8Rng::seed_from_u64(0)).unwrap();
+    assert_eq!(b.states.len(), 8 * 10 * 3);
+    assert_eq!(b.pixels.len(), 8 * 10 * 12);
+    for w in 0..8 {
+        let g0 = b.states[w * 30] as u64;
+        assert!(
+            g0 >= 150 && g0 + 10 <= 250,
+            "window outside the stored rows: {g0}"
+        );
+        for t in 0..10 {
+            let i = w * 10 + t;
+            let g = g0 + t as u64;
+            assert_eq!(b.states[i * 3] as u64, g, "not consecutive");
+            assert_eq!(b.actions[i * 2] as u64, g);
+            assert_eq!(b.features[i * 4] as u64, g);
+            assert_eq!(u64::from(b.pixels[i * 12]), g % 251);
+            assert_eq!(b.tasks[i], (g % 3) as u32);
+            let want_first = t == 0 || g % 7 == 0;
+            assert_eq!(
+                b.is_first[i] == 1.0,
+                want_first,
+                "episode boundary without a reset flag at {g}"
+            );
+            assert_eq!(b.is_terminal[i] == 1.0, g % 7 == 6);
+        }
+    }
+}
+
+#[test]
+fn bad_steps_and_budgets_are_errors() {
+    let mut r = Replay::new(layout(), cfg(10)).unwrap();
+    let bad_action = StepRecord {
+        state: Some(&[0.0; 3]),
+        pixels: Some(&[0; 12]),
+        action: &[0.0],
+        reward: 0.0,
+        is_first: true,
+        is_terminal: false,
+        task: 0,
+        features: Some(&[0.0; 4]),
+    };
+    assert!(r.push(&bad_action).is_err());
+    let nan = StepRecord {
+        action: &[f32::NAN, 0.0],
+        ..bad_action
+    };
+    assert!(r.push(&nan).is_err());
+    assert_eq!(r.len(), 0, "a rejected step must not be stored");
+    assert!(matches!(
+        r.sample(1, 1, &mut ChaCha8Rng::seed_from_u64(0)),
+        Err(Error::NotEnoughData { .. })
+    ));
+    let huge = ReplayConfig {
+        capacity: 2_000_000,
+        chunk_steps: 16,
+        memory_budget: Some(1 << 20),
+    };
+    match Replay::new(layout(), huge) {
+        Err(Error::ReplayTooLarge { fits, .. }) => assert!(fits > 0 && fits < 2_000_000),
+        other => panic!("expected ReplayTooLarge, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_saved_replay_resumes_slot_for_slot() {
+    for (cap, n) in [(100usize, 60u64), (100, 250), (40, 41)] {
+        let dir = tmpdir(&format!("{cap}-{n}"));
+        let mut a = Replay::new(layout(), cfg(cap)).unwrap();
+        for g in 0..n / 2 {
+            push(&mut a, g);
+        }
+        a.save(&dir).unwrap(); // save twice: incremental chunks
+        for g in n / 2..n {
+            push(&mut a, g);
+        }
+        a.save(&dir).unwrap();
+        let b = Replay::load(&dir, layout(), cfg(cap)).unwrap();
+        assert_eq!(a.total(), b.total());
+        let sa = a.sample(5, 8, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+        let sb = b.sample(5, 8, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+        assert_eq!(sa, sb, "capacity {cap}, {n} steps");
+        // chunks that fell out of the ring are gone
+        let chunks = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .starts_with("chunk-")
+            })
+            .count();
+        assert!(
+            chunks <= cap / 16 + 1,
+            "{chunks} chunk files kept for capacity {cap}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
+
+#[test]
+fn a_truncated_chunk_is_a_clear_error() {
+    let dir = tmpdir("trunc");
+    let mut a = Replay::new(layout(), cfg(100)).unwrap();
+    for g in 0..40 {
+        push(&mut a, g);
+    }
+    a.save(&dir).unwrap();
+    let chunk = dir.join("chunk-0000000001.safetensors");
+    let bytes = std::fs::read(&chunk).unwrap();
+    std::fs::write(&chunk, &bytes[..bytes.len() / 2]).unwrap();
+    let err = Replay::load(&dir, layout(), cfg(100)).unwrap_err();
+    assert!(matches!(err, Error::Corrupt { .. }), "{err}");
+    assert!(err.to_string().contains("chunk-0000000001"), "{err}");
+    // a mismatched layout is refused, too
+    let other = StepLayout {
+        state_dim: 5,
+        ..layout()
+    };
+    assert!(matches!(
+        Replay::load(&dir, other, cfg(100)),
+        Err(Error::Corrupt { .. })
+    ));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
