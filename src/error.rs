@@ -8,6 +8,9 @@ pub enum Error {
     /// From the trait layer (shapes, NaN, bad configs).
     #[error(transparent)]
     Traits(#[from] girl_traits::Error),
+    /// A tensor operation failed.
+    #[error("tensor operation failed: {0}")]
+    Candle(#[from] candle_core::Error),
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {

@@ -4,9 +4,11 @@
 //! writes ([`fsio`]); the agent, trainer and CLI build on them. The parts are re-exported:
 //! [`traits`] (girl-traits) and [`trust`] (girl-trust).
 
+pub mod actor_critic;
 mod error;
 pub mod fsio;
 pub mod replay;
+pub mod returns;
 
 pub use error::{Error, Result};
 pub use girl_traits as traits;

@@ -1,9 +1,13 @@
-//! Two building blocks every learning crate of GIRL needs and candle lacks in a usable form:
+//! Building blocks every learning crate of GIRL needs and candle lacks in a usable form:
 //! a LayerNorm that back-propagates (candle-nn's fused `LayerNorm::forward` has no backward
-//! pass), and gradient clipping by global norm.
+//! pass), gradient clipping by global norm, and an Adam whose state can be checkpointed
+//! (candle-nn's `AdamW` keeps its moments private).
+
+use std::collections::HashMap;
 
 use candle_core::backprop::GradStore;
-use candle_core::{Tensor, Var, D};
+use candle_core::{DType, Tensor, Var, D};
+use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
 
@@ -57,6 +61,157 @@ pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Res
     Ok(norm)
 }
 
+/// Adam's hyper-parameters (PyTorch's defaults except the learning rate).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdamParams {
+    /// Learning rate.
+    pub lr: f64,
+    /// β₁.
+    pub beta1: f64,
+    /// β₂.
+    pub beta2: f64,
+    /// ε.
+    pub eps: f64,
+    /// Decoupled weight decay (AdamW); 0 is Adam.
+    pub weight_decay: f64,
+}
+
+impl Default for AdamParams {
+    fn default() -> Self {
+        Self {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.0,
+        }
+    }
+}
+
+impl AdamParams {
+    /// Adam with learning rate `lr` and PyTorch's other defaults.
+    pub fn with_lr(lr: f64) -> Self {
+        Self { lr, ..Self::default() }
+    }
+}
+
+/// Adam over named variables, with its moments and step count exposed for checkpoints.
+///
+/// The update is PyTorch's: `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
+/// `θ ← θ − lr·(m/(1−β₁ᵗ)) / (√(v/(1−β₂ᵗ)) + ε)` (minus `lr·wd·θ` with weight decay).
+/// Variables without a gradient in a step are left untouched.
+pub struct Adam {
+    params: AdamParams,
+    vars: Vec<(String, Var)>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    step: u64,
+}
+
+impl Adam {
+    /// An optimiser over `vars` (names must be unique; they key the saved state).
+    pub fn new(vars: Vec<(String, Var)>, params: AdamParams) -> Result<Self> {
+        for (name, v) in [("lr", params.lr), ("beta1", params.beta1), ("beta2", params.beta2), ("eps", params.eps)] {
+            crate::ensure_finite(name, v)?;
+        }
+        if !(params.lr > 0.0 && (0.0..1.0).contains(&params.beta1) && (0.0..1.0).contains(&params.beta2)) {
+            return Err(Error::invalid("Adam", format!("{params:?}: need lr > 0 and betas in [0, 1)")));
+        }
+        let mut seen = std::collections::HashSet::new();
+        for (n, _) in &vars {
+            if !seen.insert(n.clone()) {
+                return Err(Error::invalid("Adam variables", format!("duplicate name `{n}`")));
+            }
+        }
+        let m = vars.iter().map(|(_, v)| v.as_tensor().zeros_like()).collect::<candle_core::Result<Vec<_>>>()?;
+        let v = m.clone();
+        Ok(Self { params, vars, m, v, step: 0 })
+    }
+
+    /// The hyper-parameters.
+    pub fn params(&self) -> &AdamParams {
+        &self.params
+    }
+
+    /// Sets the learning rate.
+    pub fn set_lr(&mut self, lr: f64) {
+        self.params.lr = lr;
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> u64 {
+        self.step
+    }
+
+    /// The optimised variables.
+    pub fn vars(&self) -> Vec<Var> {
+        self.vars.iter().map(|(_, v)| v.clone()).collect()
+    }
+
+    /// Applies one update from `grads`.
+    pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.step += 1;
+        let p = self.params;
+        let t = self.step as i32;
+        let bc1 = 1.0 - p.beta1.powi(t);
+        let bc2 = 1.0 - p.beta2.powi(t);
+        for (i, (_, var)) in self.vars.iter().enumerate() {
+            let Some(g) = grads.get(var.as_tensor()) else { continue };
+            let m = ((&self.m[i] * p.beta1)? + (g * (1.0 - p.beta1))?)?;
+            let v = ((&self.v[i] * p.beta2)? + (g.sqr()? * (1.0 - p.beta2))?)?;
+            let update = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + p.eps)?)?;
+            let mut theta = var.as_tensor().clone();
+            if p.weight_decay > 0.0 {
+                theta = (&theta * (1.0 - p.lr * p.weight_decay))?;
+            }
+            var.set(&(theta - (update * p.lr)?)?)?;
+            self.m[i] = m;
+            self.v[i] = v;
+        }
+        Ok(())
+    }
+
+    /// The state as named tensors (`{prefix}m.{name}`, `{prefix}v.{name}`, `{prefix}step`),
+    /// ready for safetensors.
+    pub fn state(&self, prefix: &str) -> Result<Vec<(String, Tensor)>> {
+        let mut out = Vec::with_capacity(2 * self.vars.len() + 1);
+        for (i, (name, _)) in self.vars.iter().enumerate() {
+            out.push((format!("{prefix}m.{name}"), self.m[i].clone()));
+            out.push((format!("{prefix}v.{name}"), self.v[i].clone()));
+        }
+        let step = Tensor::new(&[self.step as f64], &candle_core::Device::Cpu)?;
+        out.push((format!("{prefix}step"), step));
+        Ok(out)
+    }
+
+    /// Restores a state written by [`Adam::state`]; every moment must be present with its
+    /// variable's shape.
+    pub fn load_state(&mut self, prefix: &str, tensors: &HashMap<String, Tensor>) -> Result<()> {
+        let get = |key: String, like: &Var| -> Result<Tensor> {
+            let t = tensors.get(&key).ok_or_else(|| Error::invalid("optimiser state", format!("tensor `{key}` is missing")))?;
+            if t.dims() != like.dims() {
+                return Err(Error::shape(format!("optimiser state `{key}`"), like.dims(), t.dims()));
+            }
+            Ok(t.to_dtype(like.dtype())?.to_device(like.device())?)
+        };
+        let mut m = Vec::with_capacity(self.vars.len());
+        let mut v = Vec::with_capacity(self.vars.len());
+        for (name, var) in &self.vars {
+            m.push(get(format!("{prefix}m.{name}"), var)?);
+            v.push(get(format!("{prefix}v.{name}"), var)?);
+        }
+        let key = format!("{prefix}step");
+        let step = tensors.get(&key).ok_or_else(|| Error::invalid("optimiser state", format!("tensor `{key}` is missing")))?;
+        let step = step.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
+        let step = *step.first().ok_or_else(|| Error::invalid("optimiser state", "empty step tensor"))?;
+        self.m = m;
+        self.v = v;
+        self.step = step as u64;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -105,5 +260,37 @@ mod tests {
         let g = grads.get(a.as_tensor()).unwrap().to_vec1::<f64>().unwrap();
         let after = (g[0] * g[0] + g[1] * g[1]).sqrt();
         assert!((after - 1.0).abs() < 1e-5, "{after}");
+    }
+
+    /// One Adam step from zero moments moves every coordinate by `lr` against its gradient's
+    /// sign (PyTorch gives the same), and a restored state continues identically.
+    #[test]
+    fn adam_matches_the_reference_update_and_resumes() {
+        let dev = Device::Cpu;
+        let make = || Var::from_tensor(&Tensor::new(&[1.0f64, -2.0, 0.5], &dev).unwrap()).unwrap();
+        let loss_of = |x: &Var| (x.as_tensor().sqr().unwrap() * Tensor::new(&[1.0f64, 3.0, -2.0], &dev).unwrap()).unwrap().sum_all().unwrap();
+        let a = make();
+        let mut opt = Adam::new(vec![("x".into(), a.clone())], AdamParams::with_lr(0.1)).unwrap();
+        opt.step(&loss_of(&a).backward().unwrap()).unwrap();
+        let got = a.as_tensor().to_vec1::<f64>().unwrap();
+        for (g, want) in got.iter().zip([0.9, -1.9, 0.6]) {
+            assert!((g - want).abs() < 1e-6, "{got:?}");
+        }
+        for _ in 0..3 {
+            opt.step(&loss_of(&a).backward().unwrap()).unwrap();
+        }
+        let saved: HashMap<String, Tensor> = opt.state("opt.").unwrap().into_iter().collect();
+        let b = Var::from_tensor(a.as_tensor()).unwrap();
+        let mut opt2 = Adam::new(vec![("x".into(), b.clone())], AdamParams::with_lr(0.1)).unwrap();
+        opt2.load_state("opt.", &saved).unwrap();
+        for _ in 0..5 {
+            opt.step(&loss_of(&a).backward().unwrap()).unwrap();
+            opt2.step(&loss_of(&b).backward().unwrap()).unwrap();
+        }
+        assert_eq!(a.as_tensor().to_vec1::<f64>().unwrap(), b.as_tensor().to_vec1::<f64>().unwrap());
+        assert_eq!(opt2.steps(), 9);
+        let mut missing = saved.clone();
+        missing.remove("opt.v.x");
+        assert!(opt2.load_state("opt.", &missing).is_err());
     }
 }

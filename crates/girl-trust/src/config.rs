@@ -99,20 +99,47 @@ impl AdaptiveConfig {
             }
         }
         if !(self.beta_min > 0.0 && self.beta_min <= self.beta_max) {
-            return Err(Error::invalid("beta range", format!("need 0 < beta_min ≤ beta_max, got [{}, {}]", self.beta_min, self.beta_max)));
+            return Err(Error::invalid(
+                "beta range",
+                format!(
+                    "need 0 < beta_min ≤ beta_max, got [{}, {}]",
+                    self.beta_min, self.beta_max
+                ),
+            ));
         }
         if !(self.delta_min > 0.0 && self.delta_min <= self.delta_max) {
-            return Err(Error::invalid("delta range", format!("need 0 < delta_min ≤ delta_max, got [{}, {}]", self.delta_min, self.delta_max)));
+            return Err(Error::invalid(
+                "delta range",
+                format!(
+                    "need 0 < delta_min ≤ delta_max, got [{}, {}]",
+                    self.delta_min, self.delta_max
+                ),
+            ));
         }
         if !(self.beta_min..=self.beta_max).contains(&self.beta_init) {
-            return Err(Error::invalid("beta_init", format!("{} is outside [{}, {}]", self.beta_init, self.beta_min, self.beta_max)));
+            return Err(Error::invalid(
+                "beta_init",
+                format!(
+                    "{} is outside [{}, {}]",
+                    self.beta_init, self.beta_min, self.beta_max
+                ),
+            ));
         }
         if !(self.delta_min..=self.delta_max).contains(&self.delta_init) {
-            return Err(Error::invalid("delta_init", format!("{} is outside [{}, {}]", self.delta_init, self.delta_min, self.delta_max)));
+            return Err(Error::invalid(
+                "delta_init",
+                format!(
+                    "{} is outside [{}, {}]",
+                    self.delta_init, self.delta_min, self.delta_max
+                ),
+            ));
         }
         if let Some(w) = self.warm_start {
             if w.min_updates == 0 {
-                return Err(Error::invalid("warm_start.min_updates", "must be at least 1"));
+                return Err(Error::invalid(
+                    "warm_start.min_updates",
+                    "must be at least 1",
+                ));
             }
         }
         Ok(())

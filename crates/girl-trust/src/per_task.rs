@@ -40,7 +40,9 @@ impl<T> PerTask<T> {
 
     fn get_mut(&mut self, task: usize) -> Result<&mut T> {
         let tasks = self.regions.len();
-        self.regions.get_mut(task).ok_or(Error::TaskOutOfRange { task, tasks })
+        self.regions
+            .get_mut(task)
+            .ok_or(Error::TaskOutOfRange { task, tasks })
     }
 }
 

@@ -16,7 +16,10 @@ impl FixedBeta {
     /// A fixed β, finite and positive.
     pub fn new(beta: f64) -> Result<Self> {
         if !(beta.is_finite() && beta > 0.0) {
-            return Err(Error::invalid("beta", format!("{beta} must be finite and positive")));
+            return Err(Error::invalid(
+                "beta",
+                format!("{beta} must be finite and positive"),
+            ));
         }
         Ok(Self { beta })
     }
@@ -55,12 +58,12 @@ pub enum Phase {
 
 /// The dual-signal trust region of sec:trbottleneck.
 ///
-/// Each update with batch statistics (E[Δ], EIG, RPL) applies, with the *old* δ_t in both:
+/// Each update with batch statistics (`E[Δ]`, EIG, RPL) applies, with the *old* δ_t in both:
 /// ```text
 /// δ_{t+1} = clip(δ_t + η_δ (τ_EIG·EIG_t − τ_RPL·RPL_t), δ_min, δ_max)   (eq:delta_update)
 /// β_{t+1} = clip(β_t + η_β (E[Δ_t] − δ_t),             β_min, β_max)   (eq:beta_update)
 /// ```
-/// With a warm start, the first updates only average E[Δ] and then set δ0 to that mean
+/// With a warm start, the first updates only average `E[Δ]` and then set δ0 to that mean
 /// (clipped into its range).
 ///
 /// ```
@@ -122,8 +125,13 @@ impl AdaptiveTrustRegion {
     pub fn validate(&self) -> Result<()> {
         self.config.validate()?;
         let c = &self.config;
-        if !(c.delta_min..=c.delta_max).contains(&self.delta) || !(c.beta_min..=c.beta_max).contains(&self.beta) {
-            return Err(Error::invalid("trust-region state", format!("δ = {}, β = {} outside their ranges", self.delta, self.beta)));
+        if !(c.delta_min..=c.delta_max).contains(&self.delta)
+            || !(c.beta_min..=c.beta_max).contains(&self.beta)
+        {
+            return Err(Error::invalid(
+                "trust-region state",
+                format!("δ = {}, β = {} outside their ranges", self.delta, self.beta),
+            ));
         }
         Ok(())
     }
@@ -143,19 +151,28 @@ impl TrustRegion for AdaptiveTrustRegion {
         let c = &self.config;
         self.updates += 1;
         match &mut self.phase {
-            Phase::WarmingUp { started_at, drift_sum, updates } => {
+            Phase::WarmingUp {
+                started_at,
+                drift_sum,
+                updates,
+            } => {
                 let ws = c.warm_start.unwrap_or_default();
                 let start = *started_at.get_or_insert(stats.env_step);
                 *drift_sum += stats.drift;
                 *updates += 1;
-                if stats.env_step.saturating_sub(start) >= ws.env_steps && *updates >= ws.min_updates {
+                if stats.env_step.saturating_sub(start) >= ws.env_steps
+                    && *updates >= ws.min_updates
+                {
                     self.delta = (*drift_sum / *updates as f64).clamp(c.delta_min, c.delta_max);
                     self.phase = Phase::Active;
                 }
             }
             Phase::Active => {
-                let delta = (self.delta + c.eta_delta * (c.tau_eig * stats.eig - c.tau_rpl * stats.rpl)).clamp(c.delta_min, c.delta_max);
-                let beta = (self.beta + c.eta_beta * (stats.drift - self.delta)).clamp(c.beta_min, c.beta_max);
+                let delta = (self.delta
+                    + c.eta_delta * (c.tau_eig * stats.eig - c.tau_rpl * stats.rpl))
+                    .clamp(c.delta_min, c.delta_max);
+                let beta = (self.beta + c.eta_beta * (stats.drift - self.delta))
+                    .clamp(c.beta_min, c.beta_max);
                 self.delta = delta;
                 self.beta = beta;
             }

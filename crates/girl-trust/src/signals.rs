@@ -1,7 +1,9 @@
 //! The batch signals the trust region reads, computed from the posterior and the ensemble.
 
 use candle_core::{DType, Tensor};
-use girl_traits::{drift, eig, rpl, DiagGaussian, DriftStats, EigEstimator, Error, Noise, Result, RplEstimator};
+use girl_traits::{
+    drift, eig, rpl, DiagGaussian, DriftStats, EigEstimator, Error, Noise, Result, RplEstimator,
+};
 use serde::{Deserialize, Serialize};
 
 /// Which estimators give EIG_t and RPL_t (see [`EigEstimator`] and [`RplEstimator`]).
@@ -29,7 +31,12 @@ impl SignalConfig {
     /// Δ, EIG and RPL for a posterior `[..., D]` and prior members `[K, ..., D]`.
     ///
     /// EIG and RPL read detached copies: they steer δ, not the model's gradients.
-    pub fn signals(&self, posterior: &DiagGaussian, members: &DiagGaussian, noise: &mut Noise) -> Result<Signals> {
+    pub fn signals(
+        &self,
+        posterior: &DiagGaussian,
+        members: &DiagGaussian,
+        noise: &mut Noise,
+    ) -> Result<Signals> {
         let d = drift(posterior, members)?;
         let (q, m) = (posterior.detach(), members.detach());
         Ok(Signals {
@@ -41,7 +48,10 @@ impl SignalConfig {
 }
 
 fn flat(t: &Tensor) -> Result<Vec<f64>> {
-    Ok(t.detach().flatten_all()?.to_dtype(DType::F64)?.to_vec1::<f64>()?)
+    Ok(t.detach()
+        .flatten_all()?
+        .to_dtype(DType::F64)?
+        .to_vec1::<f64>()?)
 }
 
 impl Signals {
@@ -52,14 +62,21 @@ impl Signals {
 
     /// Means per task, for positions labelled with `task_of[i] < tasks`; `None` for tasks with
     /// no position in the batch.
-    pub fn stats_per_task(&self, task_of: &[usize], tasks: usize, env_step: u64) -> Result<Vec<Option<DriftStats>>> {
+    pub fn stats_per_task(
+        &self,
+        task_of: &[usize],
+        tasks: usize,
+        env_step: u64,
+    ) -> Result<Vec<Option<DriftStats>>> {
         let (d, e, r) = (flat(&self.drift)?, flat(&self.eig)?, flat(&self.rpl)?);
         if task_of.len() != d.len() {
             return Err(Error::shape("task labels", d.len(), task_of.len()));
         }
         let mut acc = vec![(0.0, 0.0, 0.0, 0usize); tasks];
         for (i, &t) in task_of.iter().enumerate() {
-            let a = acc.get_mut(t).ok_or(Error::TaskOutOfRange { task: t, tasks })?;
+            let a = acc
+                .get_mut(t)
+                .ok_or(Error::TaskOutOfRange { task: t, tasks })?;
             a.0 += d[i];
             a.1 += e[i];
             a.2 += r[i];

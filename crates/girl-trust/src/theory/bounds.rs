@@ -103,7 +103,8 @@ pub fn simulation_lemma(
     let mut expected = 0.0;
     for s in 0..m.n_states() {
         for a in 0..m.n_actions() {
-            let diff = dot(m_hat.transition_row(s, a), &v_hat) - dot(m.transition_row(s, a), &v_hat);
+            let diff =
+                dot(m_hat.transition_row(s, a), &v_hat) - dot(m.transition_row(s, a), &v_hat);
             expected += rho[(s, a)] * diff;
         }
     }
@@ -132,8 +133,14 @@ pub fn bellman_ipm(
             reason: "||V||∞ exceeds R_max/(1-γ)",
         });
     }
-    let lhs = t.iter().zip(&t_hat).fold(0.0_f64, |acc, (a, b)| acc.max((a - b).abs()));
-    Ok(Comparison::at_most(lhs, gamma * radius * max_ipm(m, m_hat)?))
+    let lhs = t
+        .iter()
+        .zip(&t_hat)
+        .fold(0.0_f64, |acc, (a, b)| acc.max((a - b).abs()));
+    Ok(Comparison::at_most(
+        lhs,
+        gamma * radius * max_ipm(m, m_hat)?,
+    ))
 }
 
 /// The pieces every regret statement needs, computed once.

@@ -45,7 +45,11 @@ impl TabularMdp {
         let expected = (n_states * n_actions, n_states);
         let found = (transitions.nrows(), transitions.ncols());
         if found != expected {
-            return Err(TheoryError::Shape { what: "transitions", expected, found });
+            return Err(TheoryError::Shape {
+                what: "transitions",
+                expected,
+                found,
+            });
         }
         if !(0.0..1.0).contains(&gamma) {
             return Err(TheoryError::InvalidDiscount(gamma));
@@ -54,7 +58,10 @@ impl TabularMdp {
             .flat_map(|s| (0..n_actions).map(move |a| rewards[(s, a)]))
             .collect();
         if let Some(index) = rewards.iter().position(|r| !r.is_finite()) {
-            return Err(TheoryError::NonFinite { what: "rewards", index });
+            return Err(TheoryError::NonFinite {
+                what: "rewards",
+                index,
+            });
         }
         let transitions: Vec<f64> = (0..expected.0)
             .flat_map(|row| (0..n_states).map(move |s2| transitions[(row, s2)]))
@@ -62,7 +69,13 @@ impl TabularMdp {
         for (row, p) in transitions.chunks(n_states).enumerate() {
             check_distribution("transitions", row, p)?;
         }
-        Ok(Self { n_states, n_actions, transitions, rewards, gamma })
+        Ok(Self {
+            n_states,
+            n_actions,
+            transitions,
+            rewards,
+            gamma,
+        })
     }
 
     /// Builds an MDP from closures `p(s, a, s')` and `r(s, a)`, validated as in [`Self::new`].
@@ -70,13 +83,13 @@ impl TabularMdp {
         n_states: usize,
         n_actions: usize,
         mut p: impl FnMut(usize, usize, usize) -> f64,
-        mut r: impl FnMut(usize, usize) -> f64,
+        r: impl FnMut(usize, usize) -> f64,
         gamma: f64,
     ) -> Result<Self> {
         let transitions = Mat::from_fn(n_states * n_actions, n_states, |row, s2| {
             p(row / n_actions.max(1), row % n_actions.max(1), s2)
         });
-        let rewards = Mat::from_fn(n_states, n_actions, |s, a| r(s, a));
+        let rewards = Mat::from_fn(n_states, n_actions, r);
         Self::new(transitions.as_ref(), rewards.as_ref(), gamma)
     }
 
@@ -136,7 +149,11 @@ impl TabularMdp {
         if expected == found {
             Ok(())
         } else {
-            Err(TheoryError::Shape { what: "policy", expected, found })
+            Err(TheoryError::Shape {
+                what: "policy",
+                expected,
+                found,
+            })
         }
     }
 
@@ -182,7 +199,11 @@ impl TabularMdp {
 
     fn r_pi(&self, pi: &Policy) -> Vec<f64> {
         (0..self.n_states)
-            .map(|s| (0..self.n_actions).map(|a| pi.prob(s, a) * self.reward(s, a)).sum())
+            .map(|s| {
+                (0..self.n_actions)
+                    .map(|a| pi.prob(s, a) * self.reward(s, a))
+                    .sum()
+            })
             .collect()
     }
 
@@ -233,7 +254,9 @@ impl TabularMdp {
     pub fn advantage(&self, pi: &Policy) -> Result<Mat<f64>> {
         let v = self.value(pi)?;
         let q = self.backup_unchecked(&v);
-        Ok(Mat::from_fn(self.n_states, self.n_actions, |s, a| q[(s, a)] - v[s]))
+        Ok(Mat::from_fn(self.n_states, self.n_actions, |s, a| {
+            q[(s, a)] - v[s]
+        }))
     }
 
     /// The Bellman operator `(T^π V)(s) = Σ_a π(a|s) [R(s, a) + γ Σ_s' P(s'|s, a) V(s')]`.
@@ -249,7 +272,11 @@ impl TabularMdp {
     pub fn bellman_optimality_operator(&self, v: &[f64]) -> Result<Vec<f64>> {
         let q = self.backup(v)?;
         Ok((0..self.n_states)
-            .map(|s| (0..self.n_actions).map(|a| q[(s, a)]).fold(f64::NEG_INFINITY, f64::max))
+            .map(|s| {
+                (0..self.n_actions)
+                    .map(|a| q[(s, a)])
+                    .fold(f64::NEG_INFINITY, f64::max)
+            })
             .collect())
     }
 
@@ -259,7 +286,10 @@ impl TabularMdp {
         self.check_policy(pi)?;
         self.check_initial(rho0)?;
         let rhs = Col::from_fn(self.n_states, |s| (1.0 - self.gamma) * rho0[s]);
-        let d = self.evaluation_system(pi).partial_piv_lu().solve_transpose(&rhs);
+        let d = self
+            .evaluation_system(pi)
+            .partial_piv_lu()
+            .solve_transpose(&rhs);
         // Clip rounding noise so that the result is a distribution.
         Ok((0..self.n_states).map(|s| d[s].max(0.0)).collect())
     }
@@ -269,7 +299,9 @@ impl TabularMdp {
     /// that sums to one.
     pub fn occupancy(&self, pi: &Policy, rho0: &[f64]) -> Result<Mat<f64>> {
         let d = self.state_occupancy(pi, rho0)?;
-        Ok(Mat::from_fn(self.n_states, self.n_actions, |s, a| d[s] * pi.prob(s, a)))
+        Ok(Mat::from_fn(self.n_states, self.n_actions, |s, a| {
+            d[s] * pi.prob(s, a)
+        }))
     }
 
     /// An optimal deterministic policy, by policy iteration with exact evaluation.
@@ -283,9 +315,10 @@ impl TabularMdp {
             let q = self.q_values(&pi)?;
             let mut changed = false;
             for (s, current) in actions.iter_mut().enumerate() {
-                let (best, best_q) = (0..self.n_actions)
-                    .map(|a| (a, q[(s, a)]))
-                    .fold((0, f64::NEG_INFINITY), |acc, x| if x.1 > acc.1 { x } else { acc });
+                let (best, best_q) = (0..self.n_actions).map(|a| (a, q[(s, a)])).fold(
+                    (0, f64::NEG_INFINITY),
+                    |acc, x| if x.1 > acc.1 { x } else { acc },
+                );
                 let tol = 1e-12 * (1.0 + best_q.abs());
                 if best_q > q[(s, *current)] + tol {
                     *current = best;
@@ -332,16 +365,20 @@ impl Policy {
         for (row, p) in flat.chunks(n_actions).enumerate() {
             check_distribution("policy", row, p)?;
         }
-        Ok(Self { n_states, n_actions, probs: flat })
+        Ok(Self {
+            n_states,
+            n_actions,
+            probs: flat,
+        })
     }
 
     /// A policy from a closure `f(s, a) = π(a | s)`, validated as in [`Self::new`].
     pub fn from_fn(
         n_states: usize,
         n_actions: usize,
-        mut f: impl FnMut(usize, usize) -> f64,
+        f: impl FnMut(usize, usize) -> f64,
     ) -> Result<Self> {
-        Self::new(Mat::from_fn(n_states, n_actions, |s, a| f(s, a)).as_ref())
+        Self::new(Mat::from_fn(n_states, n_actions, f).as_ref())
     }
 
     /// The deterministic policy taking `actions[s]` in state `s`.
@@ -353,7 +390,13 @@ impl Policy {
                 value: a as f64,
             });
         }
-        Self::from_fn(actions.len(), n_actions, |s, a| if actions[s] == a { 1.0 } else { 0.0 })
+        Self::from_fn(actions.len(), n_actions, |s, a| {
+            if actions[s] == a {
+                1.0
+            } else {
+                0.0
+            }
+        })
     }
 
     /// The uniform policy.
@@ -386,7 +429,10 @@ impl Policy {
         self.action_probs(s)
             .iter()
             .enumerate()
-            .fold((0, f64::NEG_INFINITY), |acc, (a, &p)| if p > acc.1 { (a, p) } else { acc })
+            .fold(
+                (0, f64::NEG_INFINITY),
+                |acc, (a, &p)| if p > acc.1 { (a, p) } else { acc },
+            )
             .0
     }
 

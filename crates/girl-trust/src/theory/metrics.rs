@@ -7,8 +7,6 @@
 
 use std::f64::consts::{FRAC_1_SQRT_2, PI};
 
-use serde::{Deserialize, Serialize};
-
 use super::{Result, TheoryError};
 
 /// Tolerance on the sum of a probability vector.
@@ -22,7 +20,11 @@ pub(crate) fn check_distribution(what: &'static str, row: usize, p: &[f64]) -> R
             return Err(TheoryError::NonFinite { what, index });
         }
         if x < 0.0 {
-            return Err(TheoryError::NegativeProbability { what, index, value: x });
+            return Err(TheoryError::NegativeProbability {
+                what,
+                index,
+                value: x,
+            });
         }
         sum += x;
     }
@@ -87,7 +89,7 @@ pub fn kl_divergence(p: &[f64], q: &[f64]) -> Result<f64> {
 }
 
 /// A Gaussian with diagonal covariance `N(mean, diag(variance))`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct DiagGaussian {
     mean: Vec<f64>,
     variance: Vec<f64>,
@@ -104,7 +106,10 @@ impl DiagGaussian {
             });
         }
         if let Some(index) = mean.iter().position(|m| !m.is_finite()) {
-            return Err(TheoryError::NonFinite { what: "mean", index });
+            return Err(TheoryError::NonFinite {
+                what: "mean",
+                index,
+            });
         }
         if let Some(&value) = variance.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
             return Err(TheoryError::InvalidParameter {

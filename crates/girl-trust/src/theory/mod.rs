@@ -38,9 +38,9 @@ pub mod metrics;
 pub mod surrogate;
 
 pub use bounds::{
-    bellman_ipm, corrected_regret_bound, expected_ipm, imagined_return_bound, imagined_return_slack,
-    max_ipm, occupancy_only_claim, pdl_gap_as_stated, performance_difference, phase_threshold,
-    regret, simulation_lemma,
+    bellman_ipm, corrected_regret_bound, expected_ipm, imagined_return_bound,
+    imagined_return_slack, max_ipm, occupancy_only_claim, pdl_gap_as_stated,
+    performance_difference, phase_threshold, regret, simulation_lemma,
 };
 pub use comparison::{Comparison, Relation};
 pub use mdp::{Policy, TabularMdp};
@@ -48,7 +48,9 @@ pub use metrics::{
     gaussian_tv, gaussian_tv_1d, ipm_unit_ball, kl_diag_gaussian, kl_divergence, total_variation,
     w1_gaussian_1d, w2_diag_gaussian, DiagGaussian,
 };
-pub use surrogate::{pinsker, surrogate_as_stated, surrogate_pinsker, surrogate_talagrand, talagrand};
+pub use surrogate::{
+    pinsker, surrogate_as_stated, surrogate_pinsker, surrogate_talagrand, talagrand,
+};
 
 /// Shorthand for results of this module.
 pub type Result<T> = std::result::Result<T, TheoryError>;

@@ -19,7 +19,10 @@ use super::{
 
 /// Pinsker for discrete rows: `IPM(p, q) = 2·TV(p, q) <= sqrt(2·KL(p ‖ q))`.
 pub fn pinsker(p: &[f64], q: &[f64]) -> Result<Comparison> {
-    Ok(Comparison::at_most(ipm_unit_ball(p, q)?, (2.0 * kl_divergence(p, q)?).sqrt()))
+    Ok(Comparison::at_most(
+        ipm_unit_ball(p, q)?,
+        (2.0 * kl_divergence(p, q)?).sqrt(),
+    ))
 }
 
 /// Talagrand's transport inequality for the Gaussian reference `q`:

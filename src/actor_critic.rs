@@ -1,0 +1,630 @@
+//! The actor–critic trained in imagination (sec:details): two-layer ELU MLPs, a tanh-squashed
+//! Gaussian actor, spectral normalisation on both final layers, FiLM task conditioning in
+//! multi-task runs, λ-returns, a slow (EMA) critic as regulariser, DreamerV3's percentile return
+//! normalisation, Adam with global-norm gradient clipping.
+//!
+//! The actor is trained by back-propagating the λ-returns through the imagined rollout
+//! (dynamics backprop, as Dreamer does for continuous actions); only the actor's variables are
+//! stepped by its optimiser. The critic regresses the detached λ-returns, regularised towards
+//! the slow critic.
+
+use std::collections::HashMap;
+
+use candle_core::{DType, Device, Tensor, Var, D};
+use candle_nn::{Init, VarBuilder, VarMap};
+use girl_traits::nn::{clip_grad_norm, Adam, AdamParams};
+use girl_traits::{ensure_finite, Error as TraitsError, Metrics, Noise};
+use serde::{Deserialize, Serialize};
+
+use crate::returns::{lambda_returns, ReturnNorm};
+use crate::Result;
+
+/// Settings of the actor–critic.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActorCriticConfig {
+    /// Hidden width of both MLPs (the paper gives no width: 512 at paper size).
+    pub hidden: usize,
+    /// Tasks for FiLM conditioning (0 or 1: single-task, no FiLM).
+    pub tasks: usize,
+    /// Actor learning rate (8·10⁻⁵).
+    pub actor_lr: f64,
+    /// Critic learning rate (8·10⁻⁵).
+    pub critic_lr: f64,
+    /// Global gradient-norm clip (100).
+    pub grad_clip: f64,
+    /// Discount γ (0.995).
+    pub gamma: f64,
+    /// λ of the λ-returns (0.95).
+    pub lambda: f64,
+    /// Entropy bonus weight η (3·10⁻⁴, DreamerV3's).
+    pub entropy: f64,
+    /// Smallest action std before the tanh (0.1).
+    pub min_std: f64,
+    /// Largest action std before the tanh (1.0).
+    pub max_std: f64,
+    /// EMA fraction of the slow critic per update (0.02).
+    pub slow_critic_fraction: f64,
+    /// Weight of the slow-critic regulariser (1.0).
+    pub slow_critic_reg: f64,
+    /// EMA decay of the return percentiles (0.99).
+    pub return_norm_decay: f64,
+}
+
+impl Default for ActorCriticConfig {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl ActorCriticConfig {
+    /// Paper sizes (sec:details, tab:hyperparams).
+    pub fn paper() -> Self {
+        Self {
+            hidden: 512,
+            tasks: 0,
+            actor_lr: 8e-5,
+            critic_lr: 8e-5,
+            grad_clip: 100.0,
+            gamma: 0.995,
+            lambda: 0.95,
+            entropy: 3e-4,
+            min_std: 0.1,
+            max_std: 1.0,
+            slow_critic_fraction: 0.02,
+            slow_critic_reg: 1.0,
+            return_norm_decay: 0.99,
+        }
+    }
+
+    /// A CPU-sized preset: 128 hidden units, faster learning rates.
+    pub fn small() -> Self {
+        Self {
+            hidden: 128,
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            ..Self::paper()
+        }
+    }
+
+    /// Rejects nonsense before a run starts.
+    pub fn validate(&self) -> Result<()> {
+        if self.hidden == 0 {
+            return Err(TraitsError::invalid("actor_critic.hidden", "must be positive").into());
+        }
+        for (n, v) in [
+            ("actor_lr", self.actor_lr),
+            ("critic_lr", self.critic_lr),
+            ("grad_clip", self.grad_clip),
+            ("min_std", self.min_std),
+        ] {
+            if ensure_finite(n, v)? <= 0.0 {
+                return Err(TraitsError::invalid(
+                    format!("actor_critic.{n}"),
+                    format!("{v} must be positive"),
+                )
+                .into());
+            }
+        }
+        for (n, v) in [
+            ("gamma", self.gamma),
+            ("lambda", self.lambda),
+            ("slow_critic_fraction", self.slow_critic_fraction),
+            ("return_norm_decay", self.return_norm_decay),
+        ] {
+            if !(0.0..=1.0).contains(&ensure_finite(n, v)?) {
+                return Err(TraitsError::invalid(
+                    format!("actor_critic.{n}"),
+                    format!("{v} is outside [0, 1]"),
+                )
+                .into());
+            }
+        }
+        if self.max_std < self.min_std || !self.max_std.is_finite() {
+            return Err(TraitsError::invalid(
+                "actor_critic.max_std",
+                "must be finite and ≥ min_std",
+            )
+            .into());
+        }
+        ensure_finite("actor_critic.entropy", self.entropy)?;
+        ensure_finite("actor_critic.slow_critic_reg", self.slow_critic_reg)?;
+        Ok(())
+    }
+}
+
+/// A final linear layer with spectral normalisation: `W / σ(W)`, σ estimated by one power
+/// iteration per training forward pass with a persistent vector `u` (Miyato et al. 2018).
+struct SpectralLinear {
+    weight: Tensor,
+    bias: Tensor,
+    u: Var,
+}
+
+impl SpectralLinear {
+    fn new(
+        vb: &VarBuilder<'_>,
+        varmap: &VarMap,
+        prefix: &str,
+        inp: usize,
+        out: usize,
+    ) -> Result<Self> {
+        let lin = candle_nn::linear(inp, out, vb.pp(prefix))?;
+        let weight = lin.weight().clone();
+        let bias = lin
+            .bias()
+            .cloned()
+            .ok_or_else(|| TraitsError::invalid("linear", "no bias"))?;
+        let _ = vb.pp(prefix).get_with_hints(
+            out,
+            "sn_u",
+            Init::Randn {
+                mean: 0.0,
+                stdev: 1.0,
+            },
+        )?;
+        let u = varmap
+            .data()
+            .lock()
+            .map_err(|_| TraitsError::invalid("varmap", "poisoned lock"))?
+            .get(&format!("{prefix}.sn_u"))
+            .cloned()
+            .ok_or_else(|| TraitsError::invalid("varmap", format!("{prefix}.sn_u missing")))?;
+        Ok(Self { weight, bias, u })
+    }
+
+    /// σ(W) by one power iteration; updates `u` when `train`.
+    fn sigma(&self, train: bool) -> Result<Tensor> {
+        let w = self.weight.detach();
+        let normalise = |x: Tensor| -> Result<Tensor> {
+            Ok(x.broadcast_div(&(x.sqr()?.sum_all()?.sqrt()? + 1e-12)?)?)
+        };
+        let u = self.u.as_tensor().unsqueeze(1)?; // [out, 1]
+        let v = normalise(w.t()?.matmul(&u)?)?; // [in, 1]
+        let u_new = normalise(w.matmul(&v)?)?;
+        if train {
+            self.u.set(&u_new.squeeze(1)?)?;
+        }
+        // σ = uᵀ W v, differentiable in W
+        Ok(u_new
+            .t()?
+            .matmul(&self.weight.matmul(&v)?)?
+            .squeeze(0)?
+            .squeeze(0)?)
+    }
+
+    fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let w = self.weight.broadcast_div(&self.sigma(train)?)?;
+        Ok(x.broadcast_matmul(&w.t()?)?.broadcast_add(&self.bias)?)
+    }
+}
+
+/// A two-layer ELU MLP with optional FiLM conditioning and a spectrally normalised head.
+struct Mlp {
+    layers: Vec<candle_nn::Linear>,
+    film: Vec<candle_nn::Linear>,
+    head: SpectralLinear,
+}
+
+impl Mlp {
+    fn new(
+        varmap: &VarMap,
+        prefix: &str,
+        inp: usize,
+        hidden: usize,
+        out: usize,
+        tasks: usize,
+    ) -> Result<Self> {
+        let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu);
+        let vb = vb.pp(prefix);
+        let layers = vec![
+            candle_nn::linear(inp, hidden, vb.pp("l0"))?,
+            candle_nn::linear(hidden, hidden, vb.pp("l1"))?,
+        ];
+        let film = if tasks > 1 {
+            // FiLM: γ, β from the task one-hot, initialised at zero (identity modulation)
+            (0..2)
+                .map(|i| {
+                    let p = vb.pp(format!("film{i}"));
+                    let w = p.get_with_hints((2 * hidden, tasks), "weight", Init::Const(0.0))?;
+                    let b = p.get_with_hints(2 * hidden, "bias", Init::Const(0.0))?;
+                    Ok(candle_nn::Linear::new(w, Some(b)))
+                })
+                .collect::<Result<Vec<_>>>()?
+        } else {
+            Vec::new()
+        };
+        let root = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu);
+        let head = SpectralLinear::new(&root, varmap, &format!("{prefix}.head"), hidden, out)?;
+        Ok(Self { layers, film, head })
+    }
+
+    fn forward(&self, x: &Tensor, task: Option<&Tensor>, train: bool) -> Result<Tensor> {
+        use candle_core::Module;
+        let mut h = x.clone();
+        for (i, l) in self.layers.iter().enumerate() {
+            h = l.forward(&h)?;
+            if let (Some(f), Some(task)) = (self.film.get(i), task) {
+                let gb = f.forward(task)?;
+                let n = gb.dim(D::Minus1)? / 2;
+                let gamma = (gb.narrow(D::Minus1, 0, n)? + 1.0)?;
+                h = h
+                    .broadcast_mul(&gamma)?
+                    .broadcast_add(&gb.narrow(D::Minus1, n, n)?)?;
+            }
+            h = h.elu(1.0)?;
+        }
+        self.head.forward(&h, train)
+    }
+}
+
+/// An imagined trajectory as the actor–critic reads it.
+pub struct Imagined {
+    /// Model states `s_0 … s_H` as features `[H+1, N, F]` (in the graph, for dynamics backprop).
+    pub feats: Tensor,
+    /// Rewards on arrival in `s_1 … s_H` `[H, N]` (intrinsic bonus already added).
+    pub rewards: Tensor,
+    /// Continue probabilities on arrival `[H, N]`.
+    pub continues: Tensor,
+    /// Entropy estimates of the actions taken in `s_0 … s_{H−1}` `[H, N]`.
+    pub entropies: Tensor,
+    /// Task one-hots `[N, tasks]` in multi-task runs.
+    pub tasks: Option<Tensor>,
+}
+
+/// Actor, critic, slow critic, their optimisers and the return normaliser.
+pub struct ActorCritic {
+    cfg: ActorCriticConfig,
+    feat_dim: usize,
+    action_dim: usize,
+    varmap: VarMap,
+    actor: Mlp,
+    critic: Mlp,
+    slow: Mlp,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    norm: ReturnNorm,
+}
+
+fn named_vars(varmap: &VarMap, prefix: &str) -> Result<Vec<(String, Var)>> {
+    let data = varmap
+        .data()
+        .lock()
+        .map_err(|_| TraitsError::invalid("varmap", "poisoned lock"))?;
+    let mut v: Vec<(String, Var)> = data
+        .iter()
+        .filter(|(k, _)| k.starts_with(prefix) && !k.ends_with("sn_u"))
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(v)
+}
+
+impl ActorCritic {
+    /// A fresh actor–critic over features of size `feat_dim` and actions of size `action_dim`.
+    /// Initialisation draws from candle's unseeded RNG, then `seed` re-draws every weight from
+    /// [`Noise`] so that seeded runs are reproducible.
+    pub fn new(
+        cfg: ActorCriticConfig,
+        feat_dim: usize,
+        action_dim: usize,
+        seed: u64,
+    ) -> Result<Self> {
+        cfg.validate()?;
+        if feat_dim == 0 || action_dim == 0 {
+            return Err(TraitsError::invalid(
+                "actor_critic dims",
+                "features and actions must be non-empty",
+            )
+            .into());
+        }
+        let varmap = VarMap::new();
+        let h = cfg.hidden;
+        let actor = Mlp::new(&varmap, "actor", feat_dim, h, 2 * action_dim, cfg.tasks)?;
+        let critic = Mlp::new(&varmap, "critic", feat_dim, h, 1, cfg.tasks)?;
+        let slow = Mlp::new(&varmap, "slow", feat_dim, h, 1, cfg.tasks)?;
+        reseed(&varmap, seed)?;
+        copy_prefix(&varmap, "critic", "slow", 1.0)?;
+        let actor_opt = Adam::new(
+            named_vars(&varmap, "actor")?,
+            AdamParams::with_lr(cfg.actor_lr),
+        )?;
+        let critic_opt = Adam::new(
+            named_vars(&varmap, "critic")?,
+            AdamParams::with_lr(cfg.critic_lr),
+        )?;
+        let norm = ReturnNorm::new(cfg.return_norm_decay);
+        Ok(Self {
+            cfg,
+            feat_dim,
+            action_dim,
+            varmap,
+            actor,
+            critic,
+            slow,
+            actor_opt,
+            critic_opt,
+            norm,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ActorCriticConfig {
+        &self.cfg
+    }
+
+    fn check_feats(&self, feats: &Tensor) -> Result<()> {
+        if feats.dim(D::Minus1)? != self.feat_dim {
+            return Err(TraitsError::shape(
+                "actor-critic features",
+                format!("[..., {}]", self.feat_dim),
+                feats.dims(),
+            )
+            .into());
+        }
+        Ok(())
+    }
+
+    /// Actions for features `[N, F]`: a tanh-squashed Gaussian sample (training, exploration) or
+    /// its mode `tanh(μ)` (evaluation), with the sample's entropy estimate `−ln π(a)` `[N]`.
+    pub fn act(
+        &self,
+        feats: &Tensor,
+        task: Option<&Tensor>,
+        noise: &mut Noise,
+        sample: bool,
+    ) -> Result<(Tensor, Tensor)> {
+        self.check_feats(feats)?;
+        let out = self.actor.forward(feats, task, sample)?;
+        let a = self.action_dim;
+        let mean = out.narrow(D::Minus1, 0, a)?;
+        let raw = out.narrow(D::Minus1, a, a)?;
+        let std = ((candle_nn::ops::sigmoid(&(raw + 2.0)?)?
+            * (self.cfg.max_std - self.cfg.min_std))?
+            + self.cfg.min_std)?;
+        if !sample {
+            let n = feats.dims()[..feats.rank() - 1].to_vec();
+            return Ok((mean.tanh()?, Tensor::zeros(n, DType::F32, feats.device())?));
+        }
+        let eps = noise.randn(mean.shape(), DType::F32, mean.device())?;
+        let u = (&mean + (&std * &eps)?)?;
+        let action = u.tanh()?;
+        // ln π(a) = ln N(u; μ, σ) − Σ ln(1 − tanh²u)
+        let log_n = ((eps.sqr()? * -0.5)? - std.log()?)? - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        let log_jac = ((action.sqr()?.neg()? + 1.0)? + 1e-6)?.log()?;
+        let log_pi = (log_n? - log_jac)?.sum(D::Minus1)?;
+        Ok((action, log_pi.neg()?))
+    }
+
+    /// One actor and one critic update on an imagined trajectory; returns the metrics.
+    pub fn update(&mut self, traj: &Imagined) -> Result<Metrics> {
+        let feats = &traj.feats;
+        self.check_feats(feats)?;
+        let h = traj.rewards.dim(0)?;
+        let task_h = |t: &Option<Tensor>| -> Result<Option<Tensor>> {
+            Ok(match t {
+                Some(t) => Some(
+                    t.unsqueeze(0)?
+                        .broadcast_as((h + 1, t.dim(0)?, t.dim(1)?))?
+                        .contiguous()?,
+                ),
+                None => None,
+            })
+        };
+        let tasks = task_h(&traj.tasks)?;
+        let values = self
+            .critic
+            .forward(feats, tasks.as_ref(), false)?
+            .squeeze(D::Minus1)?; // [H+1, N]
+        let returns = lambda_returns(
+            &traj.rewards,
+            &traj.continues,
+            &values,
+            self.cfg.gamma,
+            self.cfg.lambda,
+        )?;
+        // discount weights w_0 = 1, w_t = Π_{k<t} γ c_k
+        let disc = (traj.continues.detach() * self.cfg.gamma)?;
+        let ones = Tensor::ones((1, disc.dim(1)?), disc.dtype(), disc.device())?;
+        let weights = Tensor::cat(&[&ones, &disc.narrow(0, 0, h - 1)?], 0)?;
+        let weights = cumprod0(&weights)?;
+        let scale = self.norm.update(&returns)?;
+
+        // actor: maximise normalised returns (+ entropy), gradients through the imagined rollout
+        let objective = ((&returns / scale)?
+            + (traj
+                .entropies
+                .detach()
+                .broadcast_mul(&Tensor::new(self.cfg.entropy as f32, feats.device())?)?))?;
+        let actor_loss = (objective * &weights)?.mean_all()?.neg()?;
+        let mut grads = actor_loss.backward()?;
+        let actor_vars = self.actor_opt.vars();
+        let actor_norm = clip_grad_norm(&mut grads, &actor_vars, self.cfg.grad_clip)?;
+        self.actor_opt.step(&grads)?;
+
+        // critic: regress detached returns, regularised towards the slow critic
+        let f = feats.detach();
+        let v = self
+            .critic
+            .forward(
+                &f.narrow(0, 0, h)?,
+                tasks
+                    .as_ref()
+                    .map(|t| t.narrow(0, 0, h))
+                    .transpose()?
+                    .as_ref(),
+                true,
+            )?
+            .squeeze(D::Minus1)?;
+        let slow = self
+            .slow
+            .forward(
+                &f.narrow(0, 0, h)?,
+                tasks
+                    .as_ref()
+                    .map(|t| t.narrow(0, 0, h))
+                    .transpose()?
+                    .as_ref(),
+                false,
+            )?
+            .squeeze(D::Minus1)?
+            .detach();
+        let target = returns.detach();
+        let td = ((&v - &target)?.sqr()? * 0.5)?;
+        let reg = ((&v - &slow)?.sqr()? * (0.5 * self.cfg.slow_critic_reg))?;
+        let critic_loss = ((td + reg)? * &weights)?.mean_all()?;
+        let mut grads = critic_loss.backward()?;
+        let critic_vars = self.critic_opt.vars();
+        let critic_norm = clip_grad_norm(&mut grads, &critic_vars, self.cfg.grad_clip)?;
+        self.critic_opt.step(&grads)?;
+        copy_prefix(
+            &self.varmap,
+            "critic",
+            "slow",
+            self.cfg.slow_critic_fraction,
+        )?;
+
+        let scalar = |t: &Tensor| -> Result<f64> {
+            Ok(t.to_dtype(DType::F64)?.mean_all()?.to_scalar::<f64>()?)
+        };
+        let mut m = Metrics::new();
+        m.insert("actor_loss".into(), scalar(&actor_loss)?);
+        m.insert("critic_loss".into(), scalar(&critic_loss)?);
+        m.insert("actor_grad_norm".into(), actor_norm);
+        m.insert("critic_grad_norm".into(), critic_norm);
+        m.insert("imag_return".into(), scalar(&returns)?);
+        m.insert("imag_value".into(), scalar(&values)?);
+        m.insert("imag_entropy".into(), scalar(&traj.entropies)?);
+        m.insert("return_scale".into(), scale);
+        for (k, v) in &m {
+            ensure_finite(k, *v)?;
+        }
+        Ok(m)
+    }
+
+    /// The critic's values `[N]` for features `[N, F]`.
+    pub fn value(&self, feats: &Tensor, task: Option<&Tensor>) -> Result<Tensor> {
+        self.check_feats(feats)?;
+        Ok(self
+            .critic
+            .forward(feats, task, false)?
+            .squeeze(D::Minus1)?)
+    }
+
+    /// Every tensor of the actor–critic's state (weights, spectral-norm vectors, optimiser
+    /// moments), keyed for a checkpoint.
+    pub fn state(&self) -> Result<Vec<(String, Tensor)>> {
+        let data = self
+            .varmap
+            .data()
+            .lock()
+            .map_err(|_| TraitsError::invalid("varmap", "poisoned lock"))?;
+        let mut out: Vec<(String, Tensor)> = data
+            .iter()
+            .map(|(k, v)| (format!("ac.{k}"), v.as_tensor().clone()))
+            .collect();
+        drop(data);
+        out.sort_by(|a, b| a.0.cmp(&b.0));
+        out.extend(self.actor_opt.state("opt.actor.")?);
+        out.extend(self.critic_opt.state("opt.critic.")?);
+        Ok(out)
+    }
+
+    /// Restores a [`ActorCritic::state`].
+    pub fn load_state(&mut self, tensors: &HashMap<String, Tensor>) -> Result<()> {
+        {
+            let data = self
+                .varmap
+                .data()
+                .lock()
+                .map_err(|_| TraitsError::invalid("varmap", "poisoned lock"))?;
+            for (k, v) in data.iter() {
+                let key = format!("ac.{k}");
+                let t = tensors.get(&key).ok_or_else(|| {
+                    TraitsError::invalid("checkpoint", format!("tensor `{key}` is missing"))
+                })?;
+                if t.dims() != v.dims() {
+                    return Err(TraitsError::shape(
+                        format!("checkpoint tensor `{key}`"),
+                        v.dims(),
+                        t.dims(),
+                    )
+                    .into());
+                }
+                v.set(&t.to_dtype(v.dtype())?)?;
+            }
+        }
+        self.actor_opt.load_state("opt.actor.", tensors)?;
+        self.critic_opt.load_state("opt.critic.", tensors)?;
+        Ok(())
+    }
+
+    /// The return normaliser (its state goes into checkpoints as JSON).
+    pub fn return_norm(&self) -> &ReturnNorm {
+        &self.norm
+    }
+
+    /// Replaces the return normaliser (when resuming).
+    pub fn set_return_norm(&mut self, norm: ReturnNorm) {
+        self.norm = norm;
+    }
+}
+
+/// Cumulative product along dim 0.
+fn cumprod0(x: &Tensor) -> Result<Tensor> {
+    let mut rows = Vec::with_capacity(x.dim(0)?);
+    let mut acc = x.get(0)?;
+    rows.push(acc.clone());
+    for t in 1..x.dim(0)? {
+        acc = (acc * x.get(t)?)?;
+        rows.push(acc.clone());
+    }
+    Ok(Tensor::stack(&rows, 0)?)
+}
+
+/// Re-draws every variable from seeded noise, keeping candle's init scale per tensor kind:
+/// weights uniform in ±1/√fan_in (PyTorch's Linear default), biases zero, FiLM zero,
+/// spectral-norm vectors N(0, 1).
+fn reseed(varmap: &VarMap, seed: u64) -> Result<()> {
+    let mut noise = Noise::new(seed);
+    let data = varmap
+        .data()
+        .lock()
+        .map_err(|_| TraitsError::invalid("varmap", "poisoned lock"))?;
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        let v = &data[name];
+        let t = if name.ends_with("sn_u") {
+            noise.randn(v.shape(), v.dtype(), v.device())?
+        } else if name.contains("film") || name.ends_with("bias") {
+            v.as_tensor().zeros_like()?
+        } else {
+            let fan_in = v.dims().last().copied().unwrap_or(1) as f64;
+            let bound = 1.0 / fan_in.sqrt();
+            ((noise.rand(v.shape(), v.dtype(), v.device())? * (2.0 * bound))? - bound)?
+        };
+        v.set(&t)?;
+    }
+    Ok(())
+}
+
+/// `dst ← (1 − f)·dst + f·src` for every variable `src.*` with a twin `dst.*`.
+fn copy_prefix(varmap: &VarMap, src: &str, dst: &str, f: f64) -> Result<()> {
+    let data = varmap
+        .data()
+        .lock()
+        .map_err(|_| TraitsError::invalid("varmap", "poisoned lock"))?;
+    for (k, v) in data.iter() {
+        if let Some(rest) = k.strip_prefix(&format!("{src}.")) {
+            if rest.ends_with("sn_u") {
+                continue;
+            }
+            if let Some(d) = data.get(&format!("{dst}.{rest}")) {
+                let mixed = ((d.as_tensor() * (1.0 - f))? + (v.as_tensor() * f)?)?;
+                d.set(&mixed)?;
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,205 @@
+//! The actor–critic learns a toy control problem in a differentiable "imagination", FiLM task
+//! conditioning changes the policy per task, and its state round-trips exactly.
+
+use std::collections::HashMap;
+
+use candle_core::{DType, Device, Tensor};
+use girl::actor_critic::{ActorCritic, ActorCriticConfig, Imagined};
+use girl_traits::Noise;
+
+const H: usize = 5;
+
+/// Rolls `s ← s + a`, reward `−s²` (target `goal`), from `s0` under the actor.
+fn rollout(
+    ac: &ActorCritic,
+    s0: &Tensor,
+    goal: &Tensor,
+    tasks: Option<&Tensor>,
+    noise: &mut Noise,
+) -> Imagined {
+    let mut s = s0.clone();
+    let (mut feats, mut rewards, mut ents) = (vec![s.clone()], vec![], vec![]);
+    for _ in 0..H {
+        let (a, ent) = ac.act(&s, tasks, noise, true).unwrap();
+        s = (&s + a).unwrap();
+        rewards.push(
+            (&s - goal)
+                .unwrap()
+                .sqr()
+                .unwrap()
+                .neg()
+                .unwrap()
+                .squeeze(1)
+                .unwrap(),
+        );
+        ents.push(ent);
+        feats.push(s.clone());
+    }
+    let rewards = Tensor::stack(&rewards, 0).unwrap();
+    Imagined {
+        feats: Tensor::stack(&feats, 0).unwrap(),
+        continues: rewards.ones_like().unwrap(),
+        rewards,
+        entropies: Tensor::stack(&ents, 0).unwrap(),
+        tasks: tasks.cloned(),
+    }
+}
+
+fn greedy_cost(ac: &ActorCritic, s0: &Tensor, goal: &Tensor, tasks: Option<&Tensor>) -> f32 {
+    let (a, _) = ac.act(s0, tasks, &mut Noise::new(0), false).unwrap();
+    (s0 + a)
+        .unwrap()
+        .sub(goal)
+        .unwrap()
+        .sqr()
+        .unwrap()
+        .mean_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
+fn cfg(tasks: usize) -> ActorCriticConfig {
+    ActorCriticConfig {
+        hidden: 32,
+        tasks,
+        actor_lr: 3e-3,
+        critic_lr: 3e-3,
+        gamma: 0.9,
+        ..ActorCriticConfig::paper()
+    }
+}
+
+#[test]
+fn actor_learns_to_reach_the_target_in_imagination() {
+    let dev = Device::Cpu;
+    let mut ac = ActorCritic::new(cfg(0), 1, 1, 7).unwrap();
+    let mut noise = Noise::new(1);
+    let test_s = Tensor::new(&[[-0.8f32], [-0.4], [0.0], [0.4], [0.8]], &dev).unwrap();
+    let zero = Tensor::zeros((5, 1), DType::F32, &dev).unwrap();
+    let before = greedy_cost(&ac, &test_s, &zero, None);
+    for _ in 0..250 {
+        let s0 = ((noise.rand((64, 1), DType::F32, &dev).unwrap() * 2.0).unwrap() - 1.0).unwrap();
+        let goal = Tensor::zeros((64, 1), DType::F32, &dev).unwrap();
+        let m = ac
+            .update(&rollout(&ac, &s0, &goal, None, &mut noise))
+            .unwrap();
+        assert!(m["actor_loss"].is_finite() && m["critic_loss"].is_finite());
+    }
+    let after = greedy_cost(&ac, &test_s, &zero, None);
+    // one greedy step from s must land near 0: the optimal action is −s (|s| < 1)
+    assert!(
+        after < 0.02 && after < before / 5.0,
+        "cost before {before}, after {after}"
+    );
+    // the critic has learnt that states near the target are worth more
+    let v = ac
+        .value(&Tensor::new(&[[0.0f32], [0.9]], &dev).unwrap(), None)
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    assert!(v[0] > v[1], "values {v:?}");
+}
+
+#[test]
+fn film_conditions_the_policy_on_the_task() {
+    let dev = Device::Cpu;
+    let mut ac = ActorCritic::new(cfg(2), 1, 1, 3).unwrap();
+    let mut noise = Noise::new(2);
+    // task 0 wants s → −0.5, task 1 wants s → +0.5, from the same states
+    let onehot = |t: usize, n: usize| {
+        let mut v = vec![0f32; 2 * n];
+        for i in 0..n {
+            v[i * 2 + t] = 1.0;
+        }
+        Tensor::from_vec(v, (n, 2), &dev).unwrap()
+    };
+    for step in 0..300 {
+        let t = step % 2;
+        let s0 = ((noise.rand((32, 1), DType::F32, &dev).unwrap() * 0.4).unwrap() - 0.2).unwrap();
+        let goal = Tensor::full(if t == 0 { -0.5f32 } else { 0.5 }, (32, 1), &dev).unwrap();
+        ac.update(&rollout(&ac, &s0, &goal, Some(&onehot(t, 32)), &mut noise))
+            .unwrap();
+    }
+    let s = Tensor::zeros((1, 1), DType::F32, &dev).unwrap();
+    let a0 = ac
+        .act(&s, Some(&onehot(0, 1)), &mut noise, false)
+        .unwrap()
+        .0
+        .to_vec2::<f32>()
+        .unwrap()[0][0];
+    let a1 = ac
+        .act(&s, Some(&onehot(1, 1)), &mut noise, false)
+        .unwrap()
+        .0
+        .to_vec2::<f32>()
+        .unwrap()[0][0];
+    assert!(a0 < -0.3 && a1 > 0.3, "task actions {a0}, {a1}");
+}
+
+#[test]
+fn state_round_trips_and_resumes_identically() {
+    let dev = Device::Cpu;
+    let mut a = ActorCritic::new(cfg(0), 1, 1, 11).unwrap();
+    let mut b = ActorCritic::new(cfg(0), 1, 1, 99).unwrap();
+    let mut na = Noise::new(5);
+    let s0 = Tensor::new(&[[0.3f32], [-0.6]], &dev).unwrap();
+    let goal = Tensor::zeros((2, 1), DType::F32, &dev).unwrap();
+    for _ in 0..3 {
+        a.update(&rollout(&a, &s0, &goal, None, &mut na)).unwrap();
+    }
+    let state: HashMap<String, Tensor> = a.state().unwrap().into_iter().collect();
+    b.load_state(&state).unwrap();
+    b.set_return_norm(a.return_norm().clone());
+    let mut nb = Noise::from_state(&na.state());
+    for _ in 0..3 {
+        a.update(&rollout(&a, &s0, &goal, None, &mut na)).unwrap();
+        b.update(&rollout(&b, &s0, &goal, None, &mut nb)).unwrap();
+    }
+    for ((ka, ta), (kb, tb)) in a.state().unwrap().into_iter().zip(b.state().unwrap()) {
+        assert_eq!(ka, kb);
+        let (x, y) = (
+            ta.flatten_all()
+                .unwrap()
+                .to_dtype(DType::F64)
+                .unwrap()
+                .to_vec1::<f64>()
+                .unwrap(),
+            tb.flatten_all()
+                .unwrap()
+                .to_dtype(DType::F64)
+                .unwrap()
+                .to_vec1::<f64>()
+                .unwrap(),
+        );
+        assert_eq!(x, y, "{ka} differs after resume");
+    }
+    let mut missing = state.clone();
+    missing.retain(|k, _| !k.contains("actor.l0.weight"));
+    assert!(b.load_state(&missing).is_err());
+    // seeded construction is reproducible
+    let c = ActorCritic::new(cfg(0), 1, 1, 11).unwrap();
+    let d = ActorCritic::new(cfg(0), 1, 1, 11).unwrap();
+    assert_eq!(
+        greedy_cost(&c, &s0, &goal, None).to_bits(),
+        greedy_cost(&d, &s0, &goal, None).to_bits()
+    );
+}
+
+#[test]
+fn bad_inputs_are_errors() {
+    assert!(ActorCritic::new(
+        ActorCriticConfig {
+            gamma: 1.5,
+            ..cfg(0)
+        },
+        1,
+        1,
+        0
+    )
+    .is_err());
+    assert!(ActorCritic::new(cfg(0), 0, 1, 0).is_err());
+    let ac = ActorCritic::new(cfg(0), 3, 1, 0).unwrap();
+    let wrong = Tensor::zeros((2, 4), DType::F32, &Device::Cpu).unwrap();
+    assert!(ac.act(&wrong, None, &mut Noise::new(0), true).is_err());
+}
