@@ -5,6 +5,7 @@
 //! [`traits`] (girl-traits) and [`trust`] (girl-trust).
 
 pub mod actor_critic;
+pub mod checkpoint;
 mod error;
 pub mod fsio;
 pub mod replay;
