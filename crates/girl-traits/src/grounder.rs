@@ -80,6 +80,17 @@ pub trait Grounder {
     fn is_frozen(&self) -> bool {
         false
     }
+    /// The grounder's own training loss on a batch (the MSAE's masked reconstruction, the
+    /// VAE's ELBO, the student's distillation loss), which the agent adds to the world-model
+    /// loss; `None` (the default) when it trains only through the world model.
+    fn aux_loss(&self, _obs: &ObsBatch, _noise: &mut crate::Noise) -> Result<Option<Tensor>> {
+        Ok(None)
+    }
+    /// Called after each update with the env step count and the value of [`Grounder::aux_loss`]
+    /// (a distilling grounder decides here when to retire its teacher).
+    fn after_update(&mut self, _env_step: u64, _aux_loss: Option<f64>) -> Result<()> {
+        Ok(())
+    }
 }
 
 /// The trivial grounder: `c_t = 0`. Nothing is learned; compare `Constant` in girl-grounding.

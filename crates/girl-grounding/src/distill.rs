@@ -1,0 +1,374 @@
+//! GIRL-Distill (sec:distill): the DINOv2 teacher grounds until a student CNN has learned
+//! `sg(W_proj Φ(o))` (eq:distill) well enough, then the teacher is retired.
+//!
+//! * Before `start_step` env steps only the teacher runs.
+//! * From then on every [`Distilling::distill_step`] takes one Adam step (lr 10⁻³) on
+//!   `L = mean_t ‖Φ̂_ζ(o_t) − sg(W_proj Φ(o_t))‖²₂` and feeds the loss to a
+//!   [`DistillCriterion`]: the teacher retires at the `patience`-th consecutive loss below
+//!   `τ_distill = 0.05` ("stays below").
+//! * Two ways to drive it: [`Distilling::distill_step`] (its own Adam), or the trait's
+//!   `aux_loss` / `after_update` pair, where the agent's optimiser trains the student (it is in
+//!   `vars()` while distillation runs) on the returned loss and `after_update(env_step, loss)`
+//!   starts distillation and applies the criterion.
+//! * After retirement `c = LN(Φ̂_ζ(o) + b_proj)` with the teacher's `b_proj` and LN, so `c`
+//!   keeps the form of eq:ct with the student in place of `W_proj Φ`. The student is then
+//!   frozen (no target any more); `b_proj` and the LN keep training.
+
+use candle_core::{Device, Tensor, Var};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use girl_traits::{Grounder, GrounderInput, ObsBatch};
+use serde::{Deserialize, Serialize};
+
+use crate::dinov2_grounder::{Dinov2Grounder, Dinov2GrounderConfig};
+use crate::student::{StudentCnn, StudentConfig};
+use crate::{GroundingError, Result};
+
+/// When and how the student is trained and the teacher retired.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DistillConfig {
+    /// Env steps before distillation starts (10⁵).
+    pub start_step: u64,
+    /// τ_distill (0.05).
+    pub tau: f64,
+    /// Consecutive distillation losses below τ needed to retire the teacher.
+    pub patience: usize,
+    /// Student Adam learning rate (10⁻³).
+    pub lr: f64,
+}
+
+impl Default for DistillConfig {
+    fn default() -> Self {
+        Self {
+            start_step: 100_000,
+            tau: 0.05,
+            patience: 100,
+            lr: 1e-3,
+        }
+    }
+}
+
+impl DistillConfig {
+    /// Rejects nonsense.
+    pub fn validate(&self) -> Result<()> {
+        if !crate::nn::positive(self.tau) || self.patience == 0 || !crate::nn::positive(self.lr) {
+            return Err(GroundingError::invalid(
+                "DistillConfig",
+                "tau, patience and lr must be positive",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The retirement rule on its own: after `start_step`, `patience` consecutive losses `< τ`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DistillCriterion {
+    cfg: DistillConfig,
+    below: usize,
+    retired_at: Option<u64>,
+}
+
+impl DistillCriterion {
+    /// A criterion that has seen nothing.
+    pub fn new(cfg: DistillConfig) -> Self {
+        Self {
+            cfg,
+            below: 0,
+            retired_at: None,
+        }
+    }
+
+    /// Feeds one distillation loss measured at `env_step`; returns true exactly once, at the
+    /// observation that completes the criterion. Losses before `start_step` do not count; a
+    /// non-finite loss resets the run.
+    pub fn observe(&mut self, loss: f64, env_step: u64) -> bool {
+        if self.retired_at.is_some() || env_step < self.cfg.start_step {
+            return false;
+        }
+        if loss.is_finite() && loss < self.cfg.tau {
+            self.below += 1;
+        } else {
+            self.below = 0;
+        }
+        if self.below >= self.cfg.patience {
+            self.retired_at = Some(env_step);
+            return true;
+        }
+        false
+    }
+
+    /// The env step at which the teacher was retired.
+    pub fn retired_at(&self) -> Option<u64> {
+        self.retired_at
+    }
+
+    /// The current run of losses below τ.
+    pub fn run_below(&self) -> usize {
+        self.below
+    }
+}
+
+/// What one [`Distilling::distill_step`] did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DistillStep {
+    /// The distillation loss, when a step was taken.
+    pub loss: Option<f64>,
+    /// Whether the teacher was retired by this step.
+    pub retired_now: bool,
+}
+
+/// How to build a [`Distilling`] grounder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default)]
+pub struct DistillingConfig {
+    /// The teacher.
+    pub teacher: Dinov2GrounderConfig,
+    /// The student.
+    pub student: StudentConfig,
+    /// The schedule.
+    pub distill: DistillConfig,
+}
+
+impl DistillingConfig {
+    /// Rejects nonsense.
+    pub fn validate(&self) -> Result<()> {
+        self.teacher.validate()?;
+        self.student.validate()?;
+        self.distill.validate()?;
+        if self.student.d_g != self.teacher.d_g {
+            return Err(GroundingError::invalid(
+                "DistillingConfig",
+                "student.d_g must equal teacher.d_g",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Loads the teacher and builds the grounder.
+    pub fn build(&self, device: &Device) -> Result<Distilling> {
+        self.validate()?;
+        Distilling::new(
+            self.teacher.build(device)?,
+            &self.student,
+            self.distill.clone(),
+        )
+    }
+}
+
+/// The teacher–student grounder of GIRL-Distill.
+pub struct Distilling {
+    teacher: Dinov2Grounder,
+    student: StudentCnn,
+    opt: AdamW,
+    criterion: DistillCriterion,
+    active: bool,
+}
+
+impl std::fmt::Debug for Distilling {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Distilling")
+            .field("criterion", &self.criterion)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Distilling {
+    /// A distilling grounder around `teacher`.
+    pub fn new(
+        teacher: Dinov2Grounder,
+        student: &StudentConfig,
+        cfg: DistillConfig,
+    ) -> Result<Self> {
+        cfg.validate()?;
+        if student.d_g != teacher.dim() {
+            return Err(GroundingError::invalid(
+                "StudentConfig.d_g",
+                format!("{} ≠ teacher d_g {}", student.d_g, teacher.dim()),
+            ));
+        }
+        let student = StudentCnn::new(student, teacher.backbone().device())?;
+        let opt = AdamW::new(
+            student.vars(),
+            ParamsAdamW {
+                lr: cfg.lr,
+                weight_decay: 0.0,
+                ..ParamsAdamW::default()
+            },
+        )?;
+        let active = cfg.start_step == 0;
+        Ok(Self {
+            teacher,
+            student,
+            opt,
+            criterion: DistillCriterion::new(cfg),
+            active,
+        })
+    }
+
+    /// The teacher.
+    pub fn teacher(&self) -> &Dinov2Grounder {
+        &self.teacher
+    }
+
+    /// The student.
+    pub fn student(&self) -> &StudentCnn {
+        &self.student
+    }
+
+    /// The retirement rule and its state.
+    pub fn criterion(&self) -> &DistillCriterion {
+        &self.criterion
+    }
+
+    /// The env step at which the teacher was retired, if it was.
+    pub fn retired_at(&self) -> Option<u64> {
+        self.criterion.retired_at()
+    }
+
+    /// eq:distill for frames `[N, C, H, W]`: `mean_t ‖Φ̂(o_t) − sg(W_proj Φ(o_t))‖²`.
+    pub fn distill_loss(&self, pixels: &Tensor) -> Result<Tensor> {
+        let target = self
+            .teacher
+            .projection()
+            .linear_no_bias(&self.teacher.features(pixels)?)?
+            .detach();
+        let pred = self.student.forward(pixels)?;
+        Ok((pred - target)?.sqr()?.sum(1)?.mean(0)?)
+    }
+
+    /// One distillation step at `env_step` on a batch of frames (nothing before `start_step`
+    /// or after retirement).
+    pub fn distill_step(&mut self, pixels: &Tensor, env_step: u64) -> Result<DistillStep> {
+        if self.retired_at().is_some() || env_step < self.criterion.cfg.start_step {
+            return Ok(DistillStep {
+                loss: None,
+                retired_now: false,
+            });
+        }
+        let loss = self.distill_loss(pixels)?;
+        let value = f64::from(loss.to_scalar::<f32>()?);
+        girl_traits::ensure_finite("distillation loss", value)?;
+        self.opt.backward_step(&loss)?;
+        self.active = true;
+        let retired_now = self.criterion.observe(value, env_step);
+        Ok(DistillStep {
+            loss: Some(value),
+            retired_now,
+        })
+    }
+}
+
+impl Grounder for Distilling {
+    fn dim(&self) -> usize {
+        self.teacher.dim()
+    }
+
+    fn input(&self) -> GrounderInput {
+        GrounderInput::Pixels
+    }
+
+    fn ground(&self, obs: &ObsBatch) -> girl_traits::Result<Tensor> {
+        if self.retired_at().is_none() {
+            return self.teacher.ground(obs);
+        }
+        let pixels = obs.pixels.as_ref().ok_or_else(|| {
+            girl_traits::Error::invalid("ObsBatch.pixels", "the distilled grounder needs frames")
+        })?;
+        let y = self.student.forward(pixels)?.detach();
+        Ok(self.teacher.projection().finish(&y)?)
+    }
+
+    fn vars(&self) -> Vec<Var> {
+        let p = self.teacher.projection();
+        if self.retired_at().is_none() {
+            let mut v = p.vars();
+            if self.active {
+                v.extend(self.student.vars());
+            }
+            v
+        } else {
+            vec![
+                p.linear.bias.clone(),
+                p.ln.weight.clone(),
+                p.ln.bias.clone(),
+            ]
+        }
+    }
+
+    fn is_frozen(&self) -> bool {
+        true
+    }
+
+    /// eq:distill while distillation runs (from `start_step` until retirement), else `None`.
+    fn aux_loss(
+        &self,
+        obs: &ObsBatch,
+        _noise: &mut girl_traits::Noise,
+    ) -> girl_traits::Result<Option<Tensor>> {
+        if !self.active || self.retired_at().is_some() {
+            return Ok(None);
+        }
+        let pixels = obs.pixels.as_ref().ok_or_else(|| {
+            girl_traits::Error::invalid("ObsBatch.pixels", "the distilled grounder needs frames")
+        })?;
+        Ok(Some(self.distill_loss(pixels)?))
+    }
+
+    /// Starts distillation at `start_step` and feeds the loss to the retirement criterion.
+    fn after_update(&mut self, env_step: u64, aux_loss: Option<f64>) -> girl_traits::Result<()> {
+        if env_step >= self.criterion.cfg.start_step {
+            self.active = true;
+        }
+        if let Some(l) = aux_loss {
+            self.criterion.observe(l, env_step);
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn switch_happens_exactly_when_the_criterion_holds() {
+        let cfg = DistillConfig {
+            start_step: 1000,
+            tau: 0.05,
+            patience: 3,
+            lr: 1e-3,
+        };
+        let mut c = DistillCriterion::new(cfg);
+        // Before the start step nothing counts, however small the loss.
+        for s in 0..1000 {
+            assert!(!c.observe(0.0, s));
+        }
+        assert_eq!(c.run_below(), 0);
+        let losses = [
+            0.01,
+            0.02,
+            0.06,
+            0.04,
+            0.049,
+            0.05,
+            0.01,
+            f64::NAN,
+            0.01,
+            0.01,
+            0.01,
+            0.0,
+        ];
+        let mut fired = Vec::new();
+        for (i, l) in losses.iter().enumerate() {
+            if c.observe(*l, 1000 + i as u64) {
+                fired.push(i);
+            }
+        }
+        // Runs below τ: [0,1] broken by 0.06, [3,4] broken by 0.05 (not < τ), [6] broken by NaN,
+        // then [8,9,10] completes at index 10.
+        assert_eq!(fired, [10]);
+        assert_eq!(c.retired_at(), Some(1010));
+        assert!(!c.observe(0.0, 2000));
+    }
+}

@@ -1,0 +1,658 @@
+//! ProprioGIRL's Masked State Autoencoder (eq:msae, sec:details).
+//!
+//! A window of W = 16 states `[N, W, d_s]` is embedded linearly to d_model = 64, given
+//! sinusoidal positions, and passed through four pre-norm Transformer encoder layers (4 heads,
+//! feed-forward 256, GELU) and a final LayerNorm. Padding before an episode start
+//! (`window_mask = 0`) is excluded from attention, from the embedding and from the loss.
+//!
+//! * Embedding: `c̃ = mean over real positions of the encoder output ∈ R^64`, then
+//!   `c = LN(W_proj c̃ + b_proj) ∈ R^{d_g}`. No masking at grounding time (deterministic).
+//! * Loss: a Bernoulli(0.4) temporal mask `m` (drawn from a seeded [`Noise`]) replaces the
+//!   masked steps' embeddings by a learned mask token; a two-layer MLP head reconstructs the
+//!   states; the ℓ2 loss averages over masked real positions only.
+//! * Training: [`MsaeGrounder::pretrain`] (Adam 3·10⁻⁴, 5·10⁴ steps by default) on random-policy
+//!   windows, then jointly: the world model's optimiser trains [`Grounder::vars`] on its own
+//!   loss plus [`MsaeGrounder::loss`].
+
+use candle_core::{DType, Device, Tensor, Var, D};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use girl_traits::{Grounder, GrounderInput, Noise, ObsBatch};
+use serde::{Deserialize, Serialize};
+
+use crate::nn::{softmax_last, LayerNorm, Linear};
+use crate::proj::Projection;
+use crate::{GroundingError, Result};
+
+/// The pretraining schedule.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PretrainConfig {
+    /// Gradient steps (5·10⁴ in the paper).
+    pub steps: usize,
+    /// Adam learning rate (3·10⁻⁴).
+    pub lr: f64,
+    /// Windows per step.
+    pub batch: usize,
+    /// Record the loss every this many steps in the report.
+    pub log_every: usize,
+}
+
+impl Default for PretrainConfig {
+    fn default() -> Self {
+        Self {
+            steps: 50_000,
+            lr: 3e-4,
+            batch: 64,
+            log_every: 100,
+        }
+    }
+}
+
+/// How to build an [`MsaeGrounder`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct MsaeConfig {
+    /// State dimension d_s (must be set for the task).
+    pub state_dim: usize,
+    /// Window length W.
+    pub window: usize,
+    /// Transformer width.
+    pub d_model: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// Encoder layers.
+    pub layers: usize,
+    /// Feed-forward width.
+    pub ff: usize,
+    /// Probability that a time step is masked.
+    pub mask_rate: f64,
+    /// `d_g`.
+    pub d_g: usize,
+    /// The pretraining schedule.
+    pub pretrain: PretrainConfig,
+    /// Seed of the initialisation.
+    pub seed: u64,
+}
+
+impl Default for MsaeConfig {
+    fn default() -> Self {
+        Self::paper(24)
+    }
+}
+
+impl MsaeConfig {
+    /// The paper's MSAE for states of dimension `state_dim` (W 16, 64 wide, 4 heads, 4 layers,
+    /// ff 256, mask 0.4, d_g 128).
+    pub fn paper(state_dim: usize) -> Self {
+        Self {
+            state_dim,
+            window: 16,
+            d_model: 64,
+            heads: 4,
+            layers: 4,
+            ff: 256,
+            mask_rate: 0.4,
+            d_g: 128,
+            pretrain: PretrainConfig::default(),
+            seed: 0,
+        }
+    }
+
+    /// A small CPU preset: two layers, 32 wide, 1000 pretraining steps.
+    pub fn cpu_small(state_dim: usize) -> Self {
+        Self {
+            d_model: 32,
+            layers: 2,
+            ff: 64,
+            pretrain: PretrainConfig {
+                steps: 1000,
+                batch: 32,
+                ..PretrainConfig::default()
+            },
+            ..Self::paper(state_dim)
+        }
+    }
+
+    /// Rejects nonsense.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |why: &str| Err(GroundingError::invalid("MsaeConfig", why));
+        if self.state_dim == 0
+            || self.window == 0
+            || self.d_model == 0
+            || self.layers == 0
+            || self.ff == 0
+            || self.d_g == 0
+        {
+            return bad("dimensions must be positive");
+        }
+        if self.heads == 0 || self.d_model % self.heads != 0 {
+            return bad("heads must divide d_model");
+        }
+        if !(self.mask_rate > 0.0 && self.mask_rate < 1.0) {
+            return bad("mask_rate must lie in (0, 1)");
+        }
+        if !crate::nn::positive(self.pretrain.lr)
+            || self.pretrain.batch == 0
+            || self.pretrain.log_every == 0
+        {
+            return bad("pretrain lr, batch and log_every must be positive");
+        }
+        Ok(())
+    }
+
+    /// Builds the grounder.
+    pub fn build(&self, device: &Device) -> Result<MsaeGrounder> {
+        MsaeGrounder::new(self.clone(), device)
+    }
+}
+
+struct Block {
+    ln1: LayerNorm,
+    qkv: Linear,
+    out: Linear,
+    ln2: LayerNorm,
+    ff1: Linear,
+    ff2: Linear,
+}
+
+/// Sinusoidal positions `[W, d]` (Vaswani et al.: sin on even, cos on odd features).
+pub fn sinusoidal_positions(w: usize, d: usize, device: &Device) -> Result<Tensor> {
+    let mut p = vec![0f32; w * d];
+    for t in 0..w {
+        for i in 0..d {
+            let freq = 10000f64.powf(-((i / 2 * 2) as f64) / d as f64);
+            let a = t as f64 * freq;
+            p[t * d + i] = if i % 2 == 0 { a.sin() } else { a.cos() } as f32;
+        }
+    }
+    Ok(Tensor::from_vec(p, (w, d), device)?)
+}
+
+/// The ℓ2 reconstruction loss over masked positions only: `Σ m·mean_d (r − s)² / Σ m` with
+/// `recon`, `target` `[N, W, d_s]` and `mask` `[N, W]` (1 = masked and real). Zero (with a
+/// graph) when nothing is masked.
+pub fn masked_l2(recon: &Tensor, target: &Tensor, mask: &Tensor) -> Result<Tensor> {
+    let per_pos = (recon - target)?.sqr()?.mean(D::Minus1)?; // [N, W]
+    let total = (per_pos * mask)?.sum_all()?;
+    let count = mask.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+    Ok((total / count.max(1.0))?)
+}
+
+/// The MSAE loss of one batch, with the mask that was drawn.
+#[derive(Clone, Debug)]
+pub struct MsaeLoss {
+    /// The scalar loss (with a graph to the encoder and head).
+    pub loss: Tensor,
+    /// The temporal mask `[N, W]` (1 = masked and real).
+    pub mask: Tensor,
+    /// How many positions were masked.
+    pub masked: usize,
+}
+
+/// Windows of consecutive states cut from episodes, padded at episode starts.
+#[derive(Clone, Debug)]
+pub struct WindowDataset {
+    /// `[M, W, d_s]`, zeros where padded.
+    pub windows: Tensor,
+    /// `[M, W]`, 1 for real states, 0 for padding.
+    pub valid: Tensor,
+}
+
+impl WindowDataset {
+    /// One window per step of every episode (`episodes[e][t]` is the state at step t): the W
+    /// states ending at t, left-padded with zeros (valid 0) before the episode's first step —
+    /// never filled with another episode's states.
+    pub fn from_episodes(
+        episodes: &[Vec<Vec<f32>>],
+        window: usize,
+        device: &Device,
+    ) -> Result<Self> {
+        let d = episodes
+            .iter()
+            .flatten()
+            .next()
+            .map(Vec::len)
+            .ok_or_else(|| GroundingError::invalid("episodes", "no states"))?;
+        let (mut data, mut valid, mut m) = (Vec::new(), Vec::new(), 0usize);
+        for (e, ep) in episodes.iter().enumerate() {
+            for t in 0..ep.len() {
+                for k in 0..window {
+                    let src = (t + k + 1).checked_sub(window);
+                    match src {
+                        Some(s) => {
+                            let st = &ep[s];
+                            if st.len() != d {
+                                return Err(girl_traits::Error::shape(
+                                    format!("episode {e} step {s}"),
+                                    d,
+                                    st.len(),
+                                )
+                                .into());
+                            }
+                            data.extend_from_slice(st);
+                            valid.push(1f32);
+                        }
+                        None => {
+                            data.extend(std::iter::repeat_n(0f32, d));
+                            valid.push(0f32);
+                        }
+                    }
+                }
+                m += 1;
+            }
+        }
+        Ok(Self {
+            windows: Tensor::from_vec(data, (m, window, d), device)?,
+            valid: Tensor::from_vec(valid, (m, window), device)?,
+        })
+    }
+
+    /// Number of windows.
+    pub fn len(&self) -> usize {
+        self.windows.dims()[0]
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// What [`MsaeGrounder::pretrain`] did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PretrainReport {
+    /// Steps taken.
+    pub steps: usize,
+    /// Mean loss over each `log_every` steps.
+    pub losses: Vec<f32>,
+}
+
+/// The MSAE grounder.
+pub struct MsaeGrounder {
+    cfg: MsaeConfig,
+    embed: Linear,
+    mask_token: Var,
+    pos: Tensor,
+    blocks: Vec<Block>,
+    ln_f: LayerNorm,
+    head1: Linear,
+    head2: Linear,
+    proj: Projection,
+}
+
+impl std::fmt::Debug for MsaeGrounder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MsaeGrounder")
+            .field("cfg", &self.cfg)
+            .finish_non_exhaustive()
+    }
+}
+
+impl MsaeGrounder {
+    /// A freshly initialised MSAE.
+    pub fn new(cfg: MsaeConfig, device: &Device) -> Result<Self> {
+        cfg.validate()?;
+        let mut noise = Noise::new(cfg.seed);
+        let d = cfg.d_model;
+        let mut blocks = Vec::new();
+        for _ in 0..cfg.layers {
+            blocks.push(Block {
+                ln1: LayerNorm::new(d, 1e-5, device)?,
+                qkv: Linear::new(&mut noise, d, 3 * d, device)?,
+                out: Linear::new(&mut noise, d, d, device)?,
+                ln2: LayerNorm::new(d, 1e-5, device)?,
+                ff1: Linear::new(&mut noise, d, cfg.ff, device)?,
+                ff2: Linear::new(&mut noise, cfg.ff, d, device)?,
+            });
+        }
+        Ok(Self {
+            embed: Linear::new(&mut noise, cfg.state_dim, d, device)?,
+            mask_token: Var::from_tensor(&(noise.randn(d, DType::F32, device)? * 0.02)?)?,
+            pos: sinusoidal_positions(cfg.window, d, device)?,
+            blocks,
+            ln_f: LayerNorm::new(d, 1e-5, device)?,
+            head1: Linear::new(&mut noise, d, d, device)?,
+            head2: Linear::new(&mut noise, d, cfg.state_dim, device)?,
+            proj: Projection::new(&mut noise, d, cfg.d_g, device)?,
+            cfg,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &MsaeConfig {
+        &self.cfg
+    }
+
+    fn check(&self, window: &Tensor, valid: Option<&Tensor>) -> Result<Tensor> {
+        let (w, ds) = (self.cfg.window, self.cfg.state_dim);
+        let dims = window.dims();
+        if dims.len() != 3 || dims[1] != w || dims[2] != ds || dims[0] == 0 {
+            return Err(girl_traits::Error::shape(
+                "MSAE window",
+                format!("[N ≥ 1, {w}, {ds}]"),
+                dims,
+            )
+            .into());
+        }
+        let valid = match valid {
+            Some(v) => {
+                if v.dims() != [dims[0], w] {
+                    return Err(girl_traits::Error::shape(
+                        "MSAE window_mask",
+                        [dims[0], w],
+                        v.dims(),
+                    )
+                    .into());
+                }
+                v.to_dtype(DType::F32)?
+            }
+            None => Tensor::ones((dims[0], w), DType::F32, window.device())?,
+        };
+        let real = valid.sum(1)?.min(0)?.to_scalar::<f32>()?;
+        if real < 1.0 {
+            return Err(GroundingError::invalid(
+                "MSAE window_mask",
+                "a window has no real state",
+            ));
+        }
+        Ok(valid)
+    }
+
+    /// Encoder outputs `[N, W, d_model]` for windows with `valid` `[N, W]` and an optional
+    /// temporal mask `[N, W]` (1 = replaced by the mask token).
+    fn encode(&self, window: &Tensor, valid: &Tensor, mask: Option<&Tensor>) -> Result<Tensor> {
+        let (n, w, _) = window.dims3()?;
+        let d = self.cfg.d_model;
+        let heads = self.cfg.heads;
+        let dh = d / heads;
+        let x = window
+            .to_dtype(DType::F32)?
+            .broadcast_mul(&valid.unsqueeze(2)?)?;
+        let mut x = self.embed.forward(&x)?;
+        if let Some(m) = mask {
+            let m = m.unsqueeze(2)?;
+            let keep = (1.0 - &m)?;
+            x = (x.broadcast_mul(&keep)?
+                + m.broadcast_mul(&self.mask_token.as_tensor().reshape((1, 1, d))?)?)?;
+        }
+        x = x.broadcast_add(&self.pos.unsqueeze(0)?)?;
+        // Additive key-padding bias [N, 1, 1, W]: 0 for real states, −1e9 for padding.
+        let bias = ((valid - 1.0)? * 1e9)?.reshape((n, 1, 1, w))?;
+        for b in &self.blocks {
+            let h = b.ln1.forward(&x)?;
+            let qkv = b
+                .qkv
+                .forward(&h)?
+                .reshape((n, w, 3, heads, dh))?
+                .permute((2, 0, 3, 1, 4))?;
+            let q = (qkv.get(0)?.contiguous()? * (dh as f64).powf(-0.5))?;
+            let k = qkv.get(1)?.contiguous()?;
+            let v = qkv.get(2)?.contiguous()?;
+            let att = softmax_last(&q.matmul(&k.t()?)?.broadcast_add(&bias)?)?;
+            let a = att.matmul(&v)?.transpose(1, 2)?.reshape((n, w, d))?;
+            x = (x + b.out.forward(&a)?)?;
+            let h = b.ln2.forward(&x)?;
+            x = (&x + b.ff2.forward(&b.ff1.forward(&h)?.gelu_erf()?)?)?;
+        }
+        self.ln_f.forward(&x)
+    }
+
+    /// `c̃ ∈ R^{d_model}` per window: the mean of the encoder outputs over real positions.
+    pub fn embed(&self, window: &Tensor, valid: Option<&Tensor>) -> Result<Tensor> {
+        let valid = self.check(window, valid)?;
+        let h = self.encode(window, &valid, None)?;
+        let v = valid.unsqueeze(2)?;
+        Ok(h.broadcast_mul(&v)?.sum(1)?.broadcast_div(&v.sum(1)?)?)
+    }
+
+    /// Draws the Bernoulli(mask_rate) temporal mask `[N, W]`, restricted to real positions.
+    pub fn draw_mask(&self, valid: &Tensor, noise: &mut Noise) -> Result<Tensor> {
+        let u = noise.rand(valid.dims(), DType::F32, valid.device())?;
+        Ok((u.lt(self.cfg.mask_rate)?.to_dtype(DType::F32)? * valid)?)
+    }
+
+    /// The masked-reconstruction loss for a batch of windows (eq:msae's training objective).
+    pub fn loss(
+        &self,
+        window: &Tensor,
+        valid: Option<&Tensor>,
+        noise: &mut Noise,
+    ) -> Result<MsaeLoss> {
+        let valid = self.check(window, valid)?;
+        let mask = self.draw_mask(&valid, noise)?;
+        self.loss_with_mask(window, &valid, &mask)
+    }
+
+    /// The loss for a given temporal mask `[N, W]` (only masked real positions count).
+    pub fn loss_with_mask(
+        &self,
+        window: &Tensor,
+        valid: &Tensor,
+        mask: &Tensor,
+    ) -> Result<MsaeLoss> {
+        let valid = self.check(window, Some(valid))?;
+        let mask = (mask.to_dtype(DType::F32)? * &valid)?;
+        let h = self.encode(window, &valid, Some(&mask))?;
+        let recon = self.head2.forward(&self.head1.forward(&h)?.gelu_erf()?)?;
+        let target = window
+            .to_dtype(DType::F32)?
+            .broadcast_mul(&valid.unsqueeze(2)?)?;
+        let loss = masked_l2(&recon, &target, &mask)?;
+        let masked = mask.sum_all()?.to_scalar::<f32>()? as usize;
+        Ok(MsaeLoss { loss, mask, masked })
+    }
+
+    /// The encoder and reconstruction-head variables (what pretraining trains).
+    pub fn encoder_vars(&self) -> Vec<Var> {
+        self.named_vars()
+            .into_iter()
+            .filter(|(n, _)| !n.starts_with("msae.out."))
+            .map(|(_, v)| v)
+            .collect()
+    }
+
+    /// Every trainable variable by name, for checkpoints.
+    pub fn named_vars(&self) -> Vec<(String, Var)> {
+        let mut v = self.embed.named("msae.embed");
+        v.push(("msae.mask_token".into(), self.mask_token.clone()));
+        for (i, b) in self.blocks.iter().enumerate() {
+            let p = format!("msae.layer.{i}");
+            v.extend(b.ln1.named(&format!("{p}.ln1")));
+            v.extend(b.qkv.named(&format!("{p}.qkv")));
+            v.extend(b.out.named(&format!("{p}.out")));
+            v.extend(b.ln2.named(&format!("{p}.ln2")));
+            v.extend(b.ff1.named(&format!("{p}.ff1")));
+            v.extend(b.ff2.named(&format!("{p}.ff2")));
+        }
+        v.extend(self.ln_f.named("msae.ln_f"));
+        v.extend(self.head1.named("msae.head1"));
+        v.extend(self.head2.named("msae.head2"));
+        v.extend(self.proj.named("msae.out"));
+        v
+    }
+
+    /// Pretrains the encoder and head on `data` (random-policy windows) with Adam, drawing
+    /// minibatches and masks from `noise`.
+    pub fn pretrain(
+        &self,
+        data: &WindowDataset,
+        cfg: &PretrainConfig,
+        noise: &mut Noise,
+    ) -> Result<PretrainReport> {
+        if data.is_empty() {
+            return Err(GroundingError::invalid("WindowDataset", "no windows"));
+        }
+        let params = ParamsAdamW {
+            lr: cfg.lr,
+            weight_decay: 0.0,
+            ..ParamsAdamW::default()
+        };
+        let mut opt = AdamW::new(self.encoder_vars(), params)?;
+        let m = data.len();
+        let mut losses = Vec::new();
+        let mut acc = 0f64;
+        for step in 0..cfg.steps {
+            let idx: Vec<u32> = (0..cfg.batch)
+                .map(|_| rand::Rng::random_range(noise.rng(), 0..m as u32))
+                .collect();
+            let idx = Tensor::new(idx.as_slice(), data.windows.device())?;
+            let w = data.windows.index_select(&idx, 0)?;
+            let v = data.valid.index_select(&idx, 0)?;
+            let l = self.loss(&w, Some(&v), noise)?;
+            let value = f64::from(l.loss.to_scalar::<f32>()?);
+            girl_traits::ensure_finite("MSAE pretraining loss", value)?;
+            opt.backward_step(&l.loss)?;
+            acc += value;
+            if (step + 1) % cfg.log_every == 0 {
+                losses.push((acc / cfg.log_every as f64) as f32);
+                acc = 0.0;
+            }
+        }
+        Ok(PretrainReport {
+            steps: cfg.steps,
+            losses,
+        })
+    }
+}
+
+impl Grounder for MsaeGrounder {
+    fn dim(&self) -> usize {
+        self.cfg.d_g
+    }
+
+    fn input(&self) -> GrounderInput {
+        GrounderInput::StateWindow {
+            window: self.cfg.window,
+        }
+    }
+
+    fn ground(&self, obs: &ObsBatch) -> girl_traits::Result<Tensor> {
+        let w = obs.window.as_ref().ok_or_else(|| {
+            girl_traits::Error::invalid("ObsBatch.window", "the MSAE grounder needs state windows")
+        })?;
+        let c = self.embed(w, obs.window_mask.as_ref())?;
+        Ok(self.proj.forward(&c)?)
+    }
+
+    fn vars(&self) -> Vec<Var> {
+        self.named_vars().into_iter().map(|(_, v)| v).collect()
+    }
+
+    /// The masked-reconstruction loss ([`MsaeGrounder::loss`]) for joint training.
+    fn aux_loss(&self, obs: &ObsBatch, noise: &mut Noise) -> girl_traits::Result<Option<Tensor>> {
+        let w = obs.window.as_ref().ok_or_else(|| {
+            girl_traits::Error::invalid("ObsBatch.window", "the MSAE grounder needs state windows")
+        })?;
+        Ok(Some(self.loss(w, obs.window_mask.as_ref(), noise)?.loss))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn windows_never_cross_episodes() {
+        let ep =
+            |base: f32, len: usize| (0..len).map(|t| vec![base + t as f32]).collect::<Vec<_>>();
+        let data =
+            WindowDataset::from_episodes(&[ep(100.0, 3), ep(200.0, 5)], 4, &Device::Cpu).unwrap();
+        assert_eq!(data.len(), 8);
+        let w = data.windows.squeeze(2).unwrap().to_vec2::<f32>().unwrap();
+        let v = data.valid.to_vec2::<f32>().unwrap();
+        // First window of the second episode: three pads, then its own first state.
+        assert_eq!(w[3], [0.0, 0.0, 0.0, 200.0]);
+        assert_eq!(v[3], [0.0, 0.0, 0.0, 1.0]);
+        assert_eq!(w[2], [0.0, 100.0, 101.0, 102.0]);
+        assert_eq!(w[7], [201.0, 202.0, 203.0, 204.0]);
+        assert!(w
+            .iter()
+            .zip(&v)
+            .all(|(row, vr)| row.iter().zip(vr).all(|(x, m)| (*m == 0.0) == (*x == 0.0))));
+    }
+
+    #[test]
+    fn masked_l2_counts_masked_positions_only() {
+        let dev = Device::Cpu;
+        let recon = Tensor::zeros((1, 4, 2), DType::F32, &dev).unwrap();
+        let t1 = Tensor::new(&[[[1f32, 1.0], [2.0, 2.0], [5.0, 5.0], [7.0, 7.0]]], &dev).unwrap();
+        let t2 = Tensor::new(&[[[1f32, 1.0], [9.0, 9.0], [5.0, 5.0], [-3.0, 8.0]]], &dev).unwrap();
+        let mask = Tensor::new(&[[1f32, 0.0, 1.0, 0.0]], &dev).unwrap();
+        let a = masked_l2(&recon, &t1, &mask)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        let b = masked_l2(&recon, &t2, &mask)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert_eq!(a, b, "unmasked positions changed the loss");
+        assert!((a - (1.0 + 25.0) / 2.0).abs() < 1e-6, "{a}");
+        let none = Tensor::zeros((1, 4), DType::F32, &dev).unwrap();
+        assert_eq!(
+            masked_l2(&recon, &t1, &none)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap(),
+            0.0
+        );
+    }
+
+    #[test]
+    fn mask_rate_and_padding() {
+        let g = MsaeConfig::cpu_small(3).build(&Device::Cpu).unwrap();
+        let mut valid = vec![1f32; 64 * 16];
+        for row in 0..64 {
+            for k in 0..5 {
+                valid[row * 16 + k] = 0.0;
+            }
+        }
+        let valid = Tensor::from_vec(valid, (64, 16), &Device::Cpu).unwrap();
+        let m = g.draw_mask(&valid, &mut Noise::new(3)).unwrap();
+        let mv = m.to_vec2::<f32>().unwrap();
+        assert!(
+            mv.iter().all(|r| r[..5].iter().all(|x| *x == 0.0)),
+            "padding was masked"
+        );
+        let rate = mv.iter().flatten().sum::<f32>() / (64.0 * 11.0);
+        assert!((rate - 0.4).abs() < 0.06, "{rate}");
+    }
+
+    #[test]
+    fn padding_content_is_ignored() {
+        let dev = Device::Cpu;
+        let g = MsaeConfig::cpu_small(2).build(&dev).unwrap();
+        let mut a = Noise::new(1).randn((2, 16, 2), DType::F32, &dev).unwrap();
+        let valid = Tensor::from_vec(
+            (0..32)
+                .map(|i| if i % 16 < 6 { 0f32 } else { 1.0 })
+                .collect(),
+            (2, 16),
+            &dev,
+        )
+        .unwrap();
+        let e1 = g
+            .embed(&a, Some(&valid))
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let junk = Noise::new(2).randn((2, 16, 2), DType::F32, &dev).unwrap();
+        a = (a.broadcast_mul(&valid.unsqueeze(2).unwrap()).unwrap()
+            + junk
+                .broadcast_mul(&(1.0 - valid.unsqueeze(2).unwrap()).unwrap())
+                .unwrap())
+        .unwrap();
+        let e2 = g
+            .embed(&a, Some(&valid))
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        for (x, y) in e1.iter().zip(&e2) {
+            assert!((x - y).abs() < 1e-5, "{x} vs {y}");
+        }
+    }
+}

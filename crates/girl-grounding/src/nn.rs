@@ -1,0 +1,167 @@
+//! Small trainable layers built from [`Var`]s, initialised from a seeded [`Noise`] (candle's
+//! CPU RNG cannot be seeded), with PyTorch's default initialisation.
+
+use candle_core::{DType, Device, Tensor, Var, D};
+use girl_traits::Noise;
+
+use crate::Result;
+
+/// A `Var` drawn from U(−bound, bound).
+pub fn uniform_var(noise: &mut Noise, dims: &[usize], bound: f64, device: &Device) -> Result<Var> {
+    let u = noise.rand(dims, DType::F32, device)?;
+    Ok(Var::from_tensor(&((u * (2.0 * bound))? - bound)?)?)
+}
+
+/// A fully connected layer `y = x Wᵀ + b` (`W: [out, in]`, PyTorch layout and init).
+#[derive(Clone, Debug)]
+pub struct Linear {
+    /// `[out, in]`.
+    pub weight: Var,
+    /// `[out]`.
+    pub bias: Var,
+}
+
+impl Linear {
+    /// PyTorch's default init: U(±1/√in) for weight and bias.
+    pub fn new(noise: &mut Noise, inp: usize, out: usize, device: &Device) -> Result<Self> {
+        let bound = 1.0 / (inp as f64).sqrt();
+        Ok(Self {
+            weight: uniform_var(noise, &[out, inp], bound, device)?,
+            bias: uniform_var(noise, &[out], bound, device)?,
+        })
+    }
+
+    /// Applies the layer to `[..., in]`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(x.broadcast_matmul(&self.weight.as_tensor().t()?)?
+            .broadcast_add(self.bias.as_tensor())?)
+    }
+
+    /// Named variables under `prefix`.
+    pub fn named(&self, prefix: &str) -> Vec<(String, Var)> {
+        vec![
+            (format!("{prefix}.weight"), self.weight.clone()),
+            (format!("{prefix}.bias"), self.bias.clone()),
+        ]
+    }
+}
+
+/// A LayerNorm with trainable affine parameters that back-propagates
+/// ([`girl_traits::nn::layer_norm`]).
+#[derive(Clone, Debug)]
+pub struct LayerNorm {
+    /// `[d]`, initialised to 1.
+    pub weight: Var,
+    /// `[d]`, initialised to 0.
+    pub bias: Var,
+    /// The variance epsilon.
+    pub eps: f64,
+}
+
+impl LayerNorm {
+    /// Identity affine parameters.
+    pub fn new(d: usize, eps: f64, device: &Device) -> Result<Self> {
+        Ok(Self {
+            weight: Var::ones(d, DType::F32, device)?,
+            bias: Var::zeros(d, DType::F32, device)?,
+            eps,
+        })
+    }
+
+    /// Normalises the last dimension.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(girl_traits::nn::layer_norm(
+            x,
+            self.weight.as_tensor(),
+            self.bias.as_tensor(),
+            self.eps,
+        )?)
+    }
+
+    /// Named variables under `prefix`.
+    pub fn named(&self, prefix: &str) -> Vec<(String, Var)> {
+        vec![
+            (format!("{prefix}.weight"), self.weight.clone()),
+            (format!("{prefix}.bias"), self.bias.clone()),
+        ]
+    }
+}
+
+/// A 2-D convolution with trainable weights (`[out, in, k, k]`, PyTorch init).
+#[derive(Clone, Debug)]
+pub struct Conv2d {
+    /// `[out, in, k, k]`.
+    pub weight: Var,
+    /// `[out]`.
+    pub bias: Var,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding on every side.
+    pub padding: usize,
+}
+
+impl Conv2d {
+    /// PyTorch's default init: U(±1/√(in·k²)).
+    pub fn new(
+        noise: &mut Noise,
+        inp: usize,
+        out: usize,
+        k: usize,
+        stride: usize,
+        padding: usize,
+        device: &Device,
+    ) -> Result<Self> {
+        let bound = 1.0 / ((inp * k * k) as f64).sqrt();
+        Ok(Self {
+            weight: uniform_var(noise, &[out, inp, k, k], bound, device)?,
+            bias: uniform_var(noise, &[out], bound, device)?,
+            stride,
+            padding,
+        })
+    }
+
+    /// Sets the weight and bias to zero (the last convolution of a residual branch, so that
+    /// the block starts as the identity).
+    pub fn zeroed(self) -> Result<Self> {
+        self.weight.set(&self.weight.zeros_like()?)?;
+        self.bias.set(&self.bias.zeros_like()?)?;
+        Ok(self)
+    }
+
+    /// Applies the convolution to `[N, C, H, W]`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let y = x.conv2d(self.weight.as_tensor(), self.padding, self.stride, 1, 1)?;
+        Ok(y.broadcast_add(&self.bias.as_tensor().reshape((1, (), 1, 1))?)?)
+    }
+
+    /// Named variables under `prefix`.
+    pub fn named(&self, prefix: &str) -> Vec<(String, Var)> {
+        vec![
+            (format!("{prefix}.weight"), self.weight.clone()),
+            (format!("{prefix}.bias"), self.bias.clone()),
+        ]
+    }
+}
+
+/// The number of scalars in `vars`.
+pub fn param_count(vars: &[Var]) -> usize {
+    vars.iter().map(|v| v.elem_count()).sum()
+}
+
+/// A softmax over the last dimension built from differentiable ops (candle-nn's
+/// `softmax_last_dim` has no backward pass).
+pub fn softmax_last(x: &Tensor) -> Result<Tensor> {
+    let max = x.max_keepdim(D::Minus1)?.detach();
+    let e = x.broadcast_sub(&max)?.exp()?;
+    Ok(e.broadcast_div(&e.sum_keepdim(D::Minus1)?)?)
+}
+
+/// Whether `x` is finite and > 0 (false for NaN).
+pub fn positive(x: f64) -> bool {
+    x.is_finite() && x > 0.0
+}
+
+/// Whether `x` is finite and ≥ 0 (false for NaN).
+pub fn non_negative(x: f64) -> bool {
+    x.is_finite() && x >= 0.0
+}
