@@ -12,7 +12,7 @@ use std::collections::HashMap;
 
 use candle_core::{DType, Device, Tensor, Var, D};
 use candle_nn::{Init, VarBuilder, VarMap};
-use girl_traits::nn::{clip_grad_norm, Adam, AdamParams};
+use girl_traits::nn::{clip_grad_norm, restore_tensor, Adam, AdamParams};
 use girl_traits::{ensure_finite, Error as TraitsError, Metrics, Noise};
 use serde::{Deserialize, Serialize};
 
@@ -431,11 +431,8 @@ impl ActorCritic {
         let scale = self.norm.update(&returns)?;
 
         // actor: maximise normalised returns (+ entropy), gradients through the imagined rollout
-        let objective = ((&returns / scale)?
-            + (traj
-                .entropies
-                .detach()
-                .broadcast_mul(&Tensor::new(self.cfg.entropy as f32, feats.device())?)?))?;
+        // the entropy estimates stay in the graph: the bonus must reach the actor
+        let objective = ((&returns / scale)? + (&traj.entropies * self.cfg.entropy)?)?;
         let actor_loss = (objective * &weights)?.mean_all()?.neg()?;
         let mut grads = actor_loss.backward()?;
         let actor_vars = self.actor_opt.vars();
@@ -443,30 +440,15 @@ impl ActorCritic {
         self.actor_opt.step(&grads)?;
 
         // critic: regress detached returns, regularised towards the slow critic
-        let f = feats.detach();
+        let f = feats.detach().narrow(0, 0, h)?;
+        let task_h = tasks.as_ref().map(|t| t.narrow(0, 0, h)).transpose()?;
         let v = self
             .critic
-            .forward(
-                &f.narrow(0, 0, h)?,
-                tasks
-                    .as_ref()
-                    .map(|t| t.narrow(0, 0, h))
-                    .transpose()?
-                    .as_ref(),
-                true,
-            )?
+            .forward(&f, task_h.as_ref(), true)?
             .squeeze(D::Minus1)?;
         let slow = self
             .slow
-            .forward(
-                &f.narrow(0, 0, h)?,
-                tasks
-                    .as_ref()
-                    .map(|t| t.narrow(0, 0, h))
-                    .transpose()?
-                    .as_ref(),
-                false,
-            )?
+            .forward(&f, task_h.as_ref(), false)?
             .squeeze(D::Minus1)?
             .detach();
         let target = returns.detach();
@@ -539,19 +521,7 @@ impl ActorCritic {
                 .lock()
                 .map_err(|_| TraitsError::invalid("varmap", "poisoned lock"))?;
             for (k, v) in data.iter() {
-                let key = format!("ac.{k}");
-                let t = tensors.get(&key).ok_or_else(|| {
-                    TraitsError::invalid("checkpoint", format!("tensor `{key}` is missing"))
-                })?;
-                if t.dims() != v.dims() {
-                    return Err(TraitsError::shape(
-                        format!("checkpoint tensor `{key}`"),
-                        v.dims(),
-                        t.dims(),
-                    )
-                    .into());
-                }
-                v.set(&t.to_dtype(v.dtype())?)?;
+                v.set(&restore_tensor(tensors, &format!("ac.{k}"), v)?)?;
             }
         }
         self.actor_opt.load_state("opt.actor.", tensors)?;

@@ -28,6 +28,23 @@ pub enum Error {
         /// What is wrong with it.
         reason: String,
     },
+    /// A loss became NaN or infinite: the run stops and keeps its last good checkpoint.
+    #[error("{what} is {value}: training stopped; the last good checkpoint is kept")]
+    NonFiniteLoss {
+        /// Which loss.
+        what: String,
+        /// Its value.
+        value: f64,
+    },
+    /// From a grounder.
+    #[error(transparent)]
+    Grounding(#[from] girl_grounding::GroundingError),
+    /// From an environment.
+    #[error(transparent)]
+    Envs(#[from] girl_envs::EnvError),
+    /// From the world model.
+    #[error(transparent)]
+    Rssm(#[from] girl_rssm::Error),
     /// The replay would not fit in the memory budget.
     #[error("replay of {capacity} steps needs {need} bytes but the budget is {budget} bytes; lower the capacity to at most {fits} steps or raise the budget")]
     ReplayTooLarge {

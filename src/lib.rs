@@ -5,11 +5,15 @@
 //! [`traits`] (girl-traits) and [`trust`] (girl-trust).
 
 pub mod actor_critic;
+pub mod agent;
+pub mod batch;
 pub mod checkpoint;
 mod error;
 pub mod fsio;
+pub mod presets;
 pub mod replay;
 pub mod returns;
+pub mod trainer;
 
 pub use error::{Error, Result};
 pub use girl_traits as traits;

@@ -113,6 +113,31 @@ pub struct Batch {
     pub features: Vec<f32>,
 }
 
+impl Batch {
+    /// Stacks batches of equal sequence length along the batch dimension.
+    pub fn concat(parts: Vec<Batch>) -> Result<Batch> {
+        let mut it = parts.into_iter();
+        let mut out = it
+            .next()
+            .ok_or_else(|| TraitsError::invalid("Batch::concat", "no batches"))?;
+        for b in it {
+            if b.seq != out.seq {
+                return Err(TraitsError::shape("batch sequence length", out.seq, b.seq).into());
+            }
+            out.batch += b.batch;
+            out.states.extend(b.states);
+            out.pixels.extend(b.pixels);
+            out.actions.extend(b.actions);
+            out.rewards.extend(b.rewards);
+            out.is_first.extend(b.is_first);
+            out.is_terminal.extend(b.is_terminal);
+            out.tasks.extend(b.tasks);
+            out.features.extend(b.features);
+        }
+        Ok(out)
+    }
+}
+
 #[derive(Clone, Debug, Default, PartialEq)]
 struct Columns {
     states: Vec<f32>,
@@ -290,12 +315,33 @@ impl Replay {
             return Err(Error::NotEnoughData { len, need: seq });
         }
         let oldest = self.total - len as u64;
-        let starts = (len - seq + 1) as u64;
+        let span = (len - seq + 1) as u64;
+        let starts: Vec<u64> = (0..batch)
+            .map(|_| oldest + rng.random_range(0..span))
+            .collect();
+        Ok(self.gather(&starts, seq, true))
+    }
+
+    /// One window of `seq` rows starting `offset` rows after the oldest stored row, as a batch
+    /// of one (its first row marked `is_first`).
+    pub fn window(&self, offset: usize, seq: usize) -> Result<Batch> {
+        let len = self.len();
+        if seq == 0 || offset + seq > len {
+            return Err(Error::NotEnoughData {
+                len,
+                need: offset + seq,
+            });
+        }
+        let start = self.total - len as u64 + offset as u64;
+        Ok(self.gather(&[start], seq, true))
+    }
+
+    fn gather(&self, starts: &[u64], seq: usize, mark_start: bool) -> Batch {
         let l = self.layout;
         let px = l.pixels.map_or(0, |p| p.len());
-        let n = batch * seq;
+        let n = starts.len() * seq;
         let mut out = Batch {
-            batch,
+            batch: starts.len(),
             seq,
             states: Vec::with_capacity(n * l.state_dim),
             pixels: Vec::with_capacity(n * px),
@@ -308,8 +354,7 @@ impl Replay {
         };
         let cap = self.config.capacity as u64;
         let c = &self.cols;
-        for _ in 0..batch {
-            let start = oldest + rng.random_range(0..starts);
+        for &start in starts {
             for t in 0..seq as u64 {
                 let s = ((start + t) % cap) as usize;
                 out.states
@@ -321,13 +366,13 @@ impl Replay {
                 out.features
                     .extend_from_slice(&c.features[s * l.feature_dim..(s + 1) * l.feature_dim]);
                 out.rewards.push(c.rewards[s]);
-                out.is_first
-                    .push(if t == 0 { 1.0 } else { f32::from(c.first[s]) });
+                let first = (t == 0 && mark_start) || c.first[s] != 0;
+                out.is_first.push(f32::from(u8::from(first)));
                 out.is_terminal.push(f32::from(c.terminal[s]));
                 out.tasks.push(c.tasks[s]);
             }
         }
-        Ok(out)
+        out
     }
 
     fn chunk_name(k: u64) -> String {
@@ -338,25 +383,19 @@ impl Replay {
     fn encode_rows(&self, from: u64, to: u64) -> Result<Vec<u8>> {
         let l = self.layout;
         let px = l.pixels.map_or(0, |p| p.len());
-        let cap = self.config.capacity as u64;
         let rows = (to - from) as usize;
-        let mut cols = Columns::default();
-        for g in from..to {
-            let s = (g % cap) as usize;
-            let c = &self.cols;
-            cols.states
-                .extend_from_slice(&c.states[s * l.state_dim..(s + 1) * l.state_dim]);
-            cols.pixels
-                .extend_from_slice(&c.pixels[s * px..(s + 1) * px]);
-            cols.actions
-                .extend_from_slice(&c.actions[s * l.action_dim..(s + 1) * l.action_dim]);
-            cols.features
-                .extend_from_slice(&c.features[s * l.feature_dim..(s + 1) * l.feature_dim]);
-            cols.rewards.push(c.rewards[s]);
-            cols.first.push(c.first[s]);
-            cols.terminal.push(c.terminal[s]);
-            cols.tasks.push(c.tasks[s]);
-        }
+        let b = self.gather(&[from], rows, false);
+        let flag = |v: &[f32]| v.iter().map(|x| u8::from(*x > 0.5)).collect::<Vec<u8>>();
+        let cols = Columns {
+            first: flag(&b.is_first),
+            terminal: flag(&b.is_terminal),
+            states: b.states,
+            pixels: b.pixels,
+            actions: b.actions,
+            rewards: b.rewards,
+            tasks: b.tasks,
+            features: b.features,
+        };
         let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
         let u32s = |v: &[u32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
         let owned: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![

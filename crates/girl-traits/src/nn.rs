@@ -61,6 +61,22 @@ pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Res
     Ok(norm)
 }
 
+/// The tensor `key` of a loaded state, checked against the variable it restores: present, of
+/// the variable's shape, converted to its dtype and device. Errors name the tensor.
+pub fn restore_tensor(tensors: &HashMap<String, Tensor>, key: &str, like: &Var) -> Result<Tensor> {
+    let t = tensors
+        .get(key)
+        .ok_or_else(|| Error::invalid("saved state", format!("tensor `{key}` is missing")))?;
+    if t.dims() != like.dims() {
+        return Err(Error::shape(
+            format!("saved tensor `{key}`"),
+            like.dims(),
+            t.dims(),
+        ));
+    }
+    Ok(t.to_dtype(like.dtype())?.to_device(like.device())?)
+}
+
 /// Adam's hyper-parameters (PyTorch's defaults except the learning rate).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -92,7 +108,10 @@ impl Default for AdamParams {
 impl AdamParams {
     /// Adam with learning rate `lr` and PyTorch's other defaults.
     pub fn with_lr(lr: f64) -> Self {
-        Self { lr, ..Self::default() }
+        Self {
+            lr,
+            ..Self::default()
+        }
     }
 }
 
@@ -112,21 +131,44 @@ pub struct Adam {
 impl Adam {
     /// An optimiser over `vars` (names must be unique; they key the saved state).
     pub fn new(vars: Vec<(String, Var)>, params: AdamParams) -> Result<Self> {
-        for (name, v) in [("lr", params.lr), ("beta1", params.beta1), ("beta2", params.beta2), ("eps", params.eps)] {
+        for (name, v) in [
+            ("lr", params.lr),
+            ("beta1", params.beta1),
+            ("beta2", params.beta2),
+            ("eps", params.eps),
+        ] {
             crate::ensure_finite(name, v)?;
         }
-        if !(params.lr > 0.0 && (0.0..1.0).contains(&params.beta1) && (0.0..1.0).contains(&params.beta2)) {
-            return Err(Error::invalid("Adam", format!("{params:?}: need lr > 0 and betas in [0, 1)")));
+        if !(params.lr > 0.0
+            && (0.0..1.0).contains(&params.beta1)
+            && (0.0..1.0).contains(&params.beta2))
+        {
+            return Err(Error::invalid(
+                "Adam",
+                format!("{params:?}: need lr > 0 and betas in [0, 1)"),
+            ));
         }
         let mut seen = std::collections::HashSet::new();
         for (n, _) in &vars {
             if !seen.insert(n.clone()) {
-                return Err(Error::invalid("Adam variables", format!("duplicate name `{n}`")));
+                return Err(Error::invalid(
+                    "Adam variables",
+                    format!("duplicate name `{n}`"),
+                ));
             }
         }
-        let m = vars.iter().map(|(_, v)| v.as_tensor().zeros_like()).collect::<candle_core::Result<Vec<_>>>()?;
+        let m = vars
+            .iter()
+            .map(|(_, v)| v.as_tensor().zeros_like())
+            .collect::<candle_core::Result<Vec<_>>>()?;
         let v = m.clone();
-        Ok(Self { params, vars, m, v, step: 0 })
+        Ok(Self {
+            params,
+            vars,
+            m,
+            v,
+            step: 0,
+        })
     }
 
     /// The hyper-parameters.
@@ -157,7 +199,9 @@ impl Adam {
         let bc1 = 1.0 - p.beta1.powi(t);
         let bc2 = 1.0 - p.beta2.powi(t);
         for (i, (_, var)) in self.vars.iter().enumerate() {
-            let Some(g) = grads.get(var.as_tensor()) else { continue };
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
             let m = ((&self.m[i] * p.beta1)? + (g * (1.0 - p.beta1))?)?;
             let v = ((&self.v[i] * p.beta2)? + (g.sqr()? * (1.0 - p.beta2))?)?;
             let update = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + p.eps)?)?;
@@ -188,13 +232,7 @@ impl Adam {
     /// Restores a state written by [`Adam::state`]; every moment must be present with its
     /// variable's shape.
     pub fn load_state(&mut self, prefix: &str, tensors: &HashMap<String, Tensor>) -> Result<()> {
-        let get = |key: String, like: &Var| -> Result<Tensor> {
-            let t = tensors.get(&key).ok_or_else(|| Error::invalid("optimiser state", format!("tensor `{key}` is missing")))?;
-            if t.dims() != like.dims() {
-                return Err(Error::shape(format!("optimiser state `{key}`"), like.dims(), t.dims()));
-            }
-            Ok(t.to_dtype(like.dtype())?.to_device(like.device())?)
-        };
+        let get = |key: String, like: &Var| restore_tensor(tensors, &key, like);
         let mut m = Vec::with_capacity(self.vars.len());
         let mut v = Vec::with_capacity(self.vars.len());
         for (name, var) in &self.vars {
@@ -202,9 +240,13 @@ impl Adam {
             v.push(get(format!("{prefix}v.{name}"), var)?);
         }
         let key = format!("{prefix}step");
-        let step = tensors.get(&key).ok_or_else(|| Error::invalid("optimiser state", format!("tensor `{key}` is missing")))?;
+        let step = tensors.get(&key).ok_or_else(|| {
+            Error::invalid("optimiser state", format!("tensor `{key}` is missing"))
+        })?;
         let step = step.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
-        let step = *step.first().ok_or_else(|| Error::invalid("optimiser state", "empty step tensor"))?;
+        let step = *step
+            .first()
+            .ok_or_else(|| Error::invalid("optimiser state", "empty step tensor"))?;
         self.m = m;
         self.v = v;
         self.step = step as u64;
@@ -268,7 +310,12 @@ mod tests {
     fn adam_matches_the_reference_update_and_resumes() {
         let dev = Device::Cpu;
         let make = || Var::from_tensor(&Tensor::new(&[1.0f64, -2.0, 0.5], &dev).unwrap()).unwrap();
-        let loss_of = |x: &Var| (x.as_tensor().sqr().unwrap() * Tensor::new(&[1.0f64, 3.0, -2.0], &dev).unwrap()).unwrap().sum_all().unwrap();
+        let loss_of = |x: &Var| {
+            (x.as_tensor().sqr().unwrap() * Tensor::new(&[1.0f64, 3.0, -2.0], &dev).unwrap())
+                .unwrap()
+                .sum_all()
+                .unwrap()
+        };
         let a = make();
         let mut opt = Adam::new(vec![("x".into(), a.clone())], AdamParams::with_lr(0.1)).unwrap();
         opt.step(&loss_of(&a).backward().unwrap()).unwrap();
@@ -287,7 +334,10 @@ mod tests {
             opt.step(&loss_of(&a).backward().unwrap()).unwrap();
             opt2.step(&loss_of(&b).backward().unwrap()).unwrap();
         }
-        assert_eq!(a.as_tensor().to_vec1::<f64>().unwrap(), b.as_tensor().to_vec1::<f64>().unwrap());
+        assert_eq!(
+            a.as_tensor().to_vec1::<f64>().unwrap(),
+            b.as_tensor().to_vec1::<f64>().unwrap()
+        );
         assert_eq!(opt2.steps(), 9);
         let mut missing = saved.clone();
         missing.remove("opt.v.x");

@@ -1,0 +1,471 @@
+//! The GIRL agent: world model + grounder + trust region + actor–critic, and one training
+//! update (alg:girl's inner loop).
+
+use std::cell::RefCell;
+use std::collections::HashMap;
+
+use candle_core::{DType, Device, Tensor, Var};
+use girl_rssm::{LatentState, Rssm};
+use girl_traits::nn::{clip_grad_norm, restore_tensor, Adam, AdamParams};
+use girl_traits::{
+    eig, ensure_finite, EigEstimator, Error as TraitsError, Grounder, Metrics, Noise, Observation,
+    TrustRegion,
+};
+use girl_trust::{PerTask, Region};
+use serde::{Deserialize, Serialize};
+
+use crate::actor_critic::{ActorCritic, Imagined};
+use crate::batch::{grounder_batch, observations, sequence_batch, single};
+use crate::replay::{Batch, StepLayout};
+use crate::{Error, Result};
+
+/// Settings of one training update that are not the parts' own.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct UpdateConfig {
+    /// World-model (and grounder head) learning rate (6·10⁻⁴).
+    pub wm_lr: f64,
+    /// World-model gradient-norm clip (100).
+    pub wm_grad_clip: f64,
+    /// Imagination horizon H (15).
+    pub horizon: usize,
+    /// Intrinsic-reward weight α: imagined rewards are `r + α·EIG` (0.01; 0 for GIRL-NoIntrinsic).
+    pub intrinsic: f64,
+    /// How EIG is estimated for the intrinsic reward.
+    pub intrinsic_eig: EigEstimator,
+}
+
+impl Default for UpdateConfig {
+    fn default() -> Self {
+        Self {
+            wm_lr: 6e-4,
+            wm_grad_clip: 100.0,
+            horizon: 15,
+            intrinsic: 0.01,
+            intrinsic_eig: EigEstimator::Bhattacharyya,
+        }
+    }
+}
+
+impl UpdateConfig {
+    /// Rejects nonsense before a run starts.
+    pub fn validate(&self) -> Result<()> {
+        if ensure_finite("wm_lr", self.wm_lr)? <= 0.0
+            || ensure_finite("wm_grad_clip", self.wm_grad_clip)? <= 0.0
+        {
+            return Err(
+                TraitsError::invalid("update", "wm_lr and wm_grad_clip must be positive").into(),
+            );
+        }
+        if self.horizon == 0 {
+            return Err(TraitsError::invalid("update.horizon", "must be at least 1").into());
+        }
+        if ensure_finite("intrinsic", self.intrinsic)? < 0.0 {
+            return Err(TraitsError::invalid("update.intrinsic", "must be ≥ 0").into());
+        }
+        Ok(())
+    }
+}
+
+/// The parts an [`Agent`] composes: one implementation per role.
+pub struct AgentParts {
+    /// The world model.
+    pub world_model: Rssm,
+    /// The grounder (any [`Grounder`]).
+    pub grounder: Box<dyn Grounder>,
+    /// One trust region per task.
+    pub trust: PerTask<Region>,
+    /// The actor–critic.
+    pub actor_critic: ActorCritic,
+}
+
+/// The agent's parts and training state.
+pub struct Agent {
+    wm: Rssm,
+    wm_opt: Adam,
+    grounder: Box<dyn Grounder>,
+    trust: PerTask<Region>,
+    ac: ActorCritic,
+    layout: StepLayout,
+    cfg: UpdateConfig,
+    tasks: usize,
+    noise: Noise,
+    policy_noise: Noise,
+}
+
+/// What the agent keeps between env steps while acting.
+#[derive(Clone, Debug)]
+pub struct ActState {
+    latent: LatentState,
+    prev_action: Vec<f32>,
+}
+
+fn one_hot(tasks: &[usize], k: usize, device: &Device) -> Result<Tensor> {
+    let mut v = vec![0f32; tasks.len() * k];
+    for (i, &t) in tasks.iter().enumerate() {
+        v[i * k + t] = 1.0;
+    }
+    Ok(Tensor::from_vec(v, (tasks.len(), k), device)?)
+}
+
+impl Agent {
+    /// Composes an agent from its parts. `tasks` is 1 for single-task runs; the world model's
+    /// config and the actor–critic's FiLM must agree with it.
+    pub fn new(
+        parts: AgentParts,
+        layout: StepLayout,
+        cfg: UpdateConfig,
+        tasks: usize,
+        seed: u64,
+    ) -> Result<Self> {
+        let AgentParts {
+            world_model: wm,
+            grounder,
+            trust,
+            actor_critic: ac,
+        } = parts;
+        cfg.validate()?;
+        if grounder.dim() != wm.config().grounding_dim {
+            return Err(TraitsError::shape(
+                "grounder output vs world-model grounding_dim",
+                wm.config().grounding_dim,
+                grounder.dim(),
+            )
+            .into());
+        }
+        if trust.tasks() != tasks {
+            return Err(TraitsError::invalid(
+                "trust region",
+                format!("{} task regions for {tasks} tasks", trust.tasks()),
+            )
+            .into());
+        }
+        let mut named: Vec<(String, Var)> = wm
+            .vars()
+            .iter()
+            .map(|(k, v)| (format!("wm.{k}"), v.clone()))
+            .collect();
+        named.extend(
+            grounder
+                .vars()
+                .into_iter()
+                .enumerate()
+                .map(|(i, v)| (format!("grounder.{i}"), v)),
+        );
+        let wm_opt = Adam::new(named, AdamParams::with_lr(cfg.wm_lr))?;
+        Ok(Self {
+            wm,
+            wm_opt,
+            grounder,
+            trust,
+            ac,
+            layout,
+            cfg,
+            tasks,
+            noise: Noise::new(seed ^ 0x5eed),
+            policy_noise: Noise::new(seed ^ 0xac7),
+        })
+    }
+
+    /// The world model.
+    pub fn world_model(&self) -> &Rssm {
+        &self.wm
+    }
+
+    /// The grounder.
+    pub fn grounder(&self) -> &dyn Grounder {
+        self.grounder.as_ref()
+    }
+
+    /// The trust regions (one per task).
+    pub fn trust(&self) -> &PerTask<Region> {
+        &self.trust
+    }
+
+    /// The replay layout the agent reads.
+    pub fn layout(&self) -> &StepLayout {
+        &self.layout
+    }
+
+    fn multitask(&self) -> bool {
+        self.tasks > 1
+    }
+
+    /// One update on a replay batch at env step `env_step`: world model (eq:full with β from the
+    /// trust region), trust-region update from the batch's Δ, EIG and RPL, then actor and critic
+    /// in imagination from every posterior state. A non-finite loss is an error and nothing is
+    /// changed.
+    pub fn update(&mut self, batch: &Batch, env_step: u64) -> Result<Metrics> {
+        let dev = self.wm.device().clone();
+        let clock = std::time::Instant::now();
+        let obs = observations(batch, &self.layout, &dev)?;
+        let input = grounder_batch(self.grounder.as_ref(), batch, &obs, &self.layout, &dev)?;
+        let c =
+            self.grounder
+                .ground(&input)?
+                .reshape((batch.batch, batch.seq, self.grounder.dim()))?;
+        let aux = self.grounder.aux_loss(&input, &mut self.noise)?;
+        let seq = sequence_batch(batch, &self.layout, obs, c, self.multitask(), &dev)?;
+        let loss = self.wm.loss(&seq, &self.trust, env_step, &mut self.noise)?;
+        let lm = loss.metrics(self.wm.config().loss.consistency)?;
+        let aux_value = aux
+            .as_ref()
+            .map(|a| a.to_dtype(DType::F64).and_then(|a| a.to_scalar::<f64>()))
+            .transpose()?;
+        for (what, v) in [
+            ("world-model loss", Some(lm.total)),
+            ("grounder loss", aux_value),
+        ] {
+            if let Some(v) = v.filter(|v| !v.is_finite()) {
+                return Err(Error::NonFiniteLoss {
+                    what: what.into(),
+                    value: v,
+                });
+            }
+        }
+        let total = match &aux {
+            Some(a) => (&loss.total + a)?,
+            None => loss.total.clone(),
+        };
+        let mut grads = total.backward()?;
+        let wm_vars = self.wm_opt.vars();
+        let wm_norm = clip_grad_norm(&mut grads, &wm_vars, self.cfg.wm_grad_clip)?;
+        self.wm_opt.step(&grads)?;
+        self.grounder.after_update(env_step, aux_value)?;
+        match &loss.per_task {
+            Some(per) => {
+                for (task, s) in per.iter().enumerate() {
+                    if let Some(s) = s {
+                        self.trust.update(task, s)?;
+                    }
+                }
+            }
+            None => self.trust.update(0, &loss.stats)?,
+        }
+
+        let t_wm = clock.elapsed().as_secs_f64();
+        // imagination from every posterior state
+        let (b, t) = (batch.batch, batch.seq);
+        let start = loss.posterior.flat_states()?;
+        let start = LatentState {
+            h: start.h.detach(),
+            z: start.z.detach(),
+        };
+        let task_of: Option<Vec<usize>> = seq
+            .tasks
+            .as_ref()
+            .map(|ts| ts.iter().flat_map(|&k| std::iter::repeat_n(k, t)).collect());
+        let onehot = match &task_of {
+            Some(ts) => Some(one_hot(ts, self.tasks, &dev)?),
+            None => None,
+        };
+        let entropies = RefCell::new(Vec::with_capacity(self.cfg.horizon));
+        let (ac, pnoise) = (&self.ac, &mut self.policy_noise);
+        let imag = self.wm.imagine(
+            &start,
+            task_of.as_deref(),
+            self.cfg.horizon,
+            |feat| {
+                let (a, ent) = ac
+                    .act(feat, onehot.as_ref(), pnoise, true)
+                    .map_err(|e| girl_rssm::Error::from(TraitsError::external("actor", e)))?;
+                entropies.borrow_mut().push(ent);
+                Ok(a)
+            },
+            &mut self.noise,
+        )?;
+        let n = b * t;
+        let h = self.cfg.horizon;
+        let feat = imag.feat()?; // [N, H+1, F]
+        let next = feat.narrow(1, 1, h)?.reshape((n * h, feat.dim(2)?))?;
+        let reward = self.wm.reward(&next)?.reshape((n, h))?;
+        let cont = self.wm.continue_prob(&next)?.reshape((n, h))?;
+        let bonus = eig(
+            &imag.members.detach(),
+            self.cfg.intrinsic_eig,
+            &mut self.noise,
+        )?; // [N, H]
+        let rewards = (reward + (bonus.detach() * self.cfg.intrinsic)?)?
+            .t()?
+            .contiguous()?;
+        let traj = Imagined {
+            feats: feat.transpose(0, 1)?.contiguous()?,
+            rewards,
+            continues: cont.t()?.contiguous()?,
+            entropies: Tensor::stack(&entropies.into_inner(), 0)?,
+            tasks: onehot,
+        };
+        let t_imag = clock.elapsed().as_secs_f64() - t_wm;
+        let mut m = self.ac.update(&traj)?;
+        let t_ac = clock.elapsed().as_secs_f64() - t_wm - t_imag;
+        m.insert("time_wm_ms".into(), 1e3 * t_wm);
+        m.insert("time_imagine_ms".into(), 1e3 * t_imag);
+        m.insert("time_actor_critic_ms".into(), 1e3 * t_ac);
+        let scalar = |x: &Tensor| -> Result<f64> {
+            Ok(x.to_dtype(DType::F64)?.mean_all()?.to_scalar::<f64>()?)
+        };
+        m.insert("intrinsic_eig".into(), scalar(&bonus)?);
+        if let Some(a) = aux_value {
+            m.insert("grounder_loss".into(), a);
+        }
+        for (k, v) in [
+            ("wm_total", lm.total),
+            ("wm_recon", lm.recon),
+            ("wm_reward", lm.reward),
+            ("wm_continue", lm.continuation),
+            ("drift", lm.drift),
+            ("consistency", lm.consistency),
+            ("semantic", lm.semantic),
+            ("eig", lm.eig),
+            ("rpl", lm.rpl),
+            ("wm_grad_norm", wm_norm),
+        ] {
+            m.insert(k.into(), v);
+        }
+        for task in 0..self.tasks.min(16) {
+            let suffix = if self.tasks > 1 {
+                format!("_{task}")
+            } else {
+                String::new()
+            };
+            m.insert(format!("beta{suffix}"), self.trust.beta(task)?);
+            if let Some(d) = self.trust.delta(task)? {
+                m.insert(format!("delta{suffix}"), d);
+            }
+        }
+        Ok(m)
+    }
+
+    /// A fresh acting state (zero latent, zero previous action).
+    pub fn act_state(&self) -> Result<ActState> {
+        Ok(ActState {
+            latent: self.wm.initial_state(1)?,
+            prev_action: vec![0.0; self.layout.action_dim],
+        })
+    }
+
+    /// Filters one observation into the acting state and returns the action for it: a sample
+    /// when `explore`, the mode otherwise. `is_first` resets the state.
+    pub fn act(
+        &mut self,
+        state: &mut ActState,
+        obs: &Observation,
+        is_first: bool,
+        task: usize,
+        explore: bool,
+    ) -> Result<Vec<f32>> {
+        let dev = self.wm.device().clone();
+        let o = single(obs, &self.layout, &dev)?;
+        let prev = Tensor::from_vec(state.prev_action.clone(), (1, self.layout.action_dim), &dev)?;
+        let first = Tensor::new(&[if is_first { 1f32 } else { 0.0 }], &dev)?;
+        state.latent = self
+            .wm
+            .observe_step(&state.latent, &prev, &o, &first, &mut self.noise)?;
+        let feat = state.latent.feat()?;
+        let onehot = self
+            .multitask()
+            .then(|| one_hot(&[task], self.tasks, &dev))
+            .transpose()?;
+        let (a, _) = self
+            .ac
+            .act(&feat, onehot.as_ref(), &mut self.policy_noise, explore)?;
+        let a = a.flatten_all()?.to_vec1::<f32>()?;
+        state.prev_action = a.clone();
+        Ok(a)
+    }
+
+    /// The agent's two noise streams (to set aside around evaluation, which must not move
+    /// training's random streams).
+    pub fn noise_states(&self) -> (girl_traits::NoiseState, girl_traits::NoiseState) {
+        (self.noise.state(), self.policy_noise.state())
+    }
+
+    /// Restores [`Agent::noise_states`].
+    pub fn restore_noise(&mut self, s: &(girl_traits::NoiseState, girl_traits::NoiseState)) {
+        self.noise = Noise::from_state(&s.0);
+        self.policy_noise = Noise::from_state(&s.1);
+    }
+
+    /// Every tensor of the agent's state, for a checkpoint.
+    pub fn tensors(&self) -> Result<Vec<(String, Tensor)>> {
+        let mut out: Vec<(String, Tensor)> = self
+            .wm
+            .vars()
+            .iter()
+            .map(|(k, v)| (format!("wm.{k}"), v.as_tensor().clone()))
+            .collect();
+        out.extend(
+            self.grounder
+                .vars()
+                .into_iter()
+                .enumerate()
+                .map(|(i, v)| (format!("grounder.{i}"), v.as_tensor().clone())),
+        );
+        out.extend(self.wm_opt.state("opt.wm.")?);
+        out.extend(self.ac.state()?);
+        Ok(out)
+    }
+
+    /// Restores [`Agent::tensors`].
+    pub fn load_tensors(&mut self, t: &HashMap<String, Tensor>) -> Result<()> {
+        let get = |key: &str, like: &Var| restore_tensor(t, key, like);
+        let wm: Vec<(String, Var)> = self
+            .wm
+            .vars()
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        for (k, v) in &wm {
+            v.set(&get(&format!("wm.{k}"), v)?)?;
+        }
+        for (i, v) in self.grounder.vars().iter().enumerate() {
+            v.set(&get(&format!("grounder.{i}"), v)?)?;
+        }
+        self.wm_opt.load_state("opt.wm.", t)?;
+        self.ac.load_state(t)?;
+        Ok(())
+    }
+
+    /// The JSON-side state: trust regions, return normaliser, RNG streams.
+    pub fn json_state(&self) -> AgentState {
+        AgentState {
+            trust: self.trust.clone(),
+            return_norm: self.ac.return_norm().clone(),
+            noise: self.noise.state(),
+            policy_noise: self.policy_noise.state(),
+        }
+    }
+
+    /// Restores [`Agent::json_state`].
+    pub fn load_json_state(&mut self, s: AgentState) -> Result<()> {
+        if s.trust.tasks() != self.tasks {
+            return Err(TraitsError::invalid(
+                "checkpoint",
+                format!(
+                    "{} trust regions saved, {} tasks now",
+                    s.trust.tasks(),
+                    self.tasks
+                ),
+            )
+            .into());
+        }
+        self.trust = s.trust;
+        self.ac.set_return_norm(s.return_norm);
+        self.noise = Noise::from_state(&s.noise);
+        self.policy_noise = Noise::from_state(&s.policy_noise);
+        Ok(())
+    }
+}
+
+/// The serialisable non-tensor state of an [`Agent`].
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct AgentState {
+    /// Trust regions.
+    pub trust: PerTask<Region>,
+    /// The actor's return normaliser.
+    pub return_norm: crate::returns::ReturnNorm,
+    /// The world model's noise stream.
+    pub noise: girl_traits::NoiseState,
+    /// The policy's noise stream.
+    pub policy_noise: girl_traits::NoiseState,
+}

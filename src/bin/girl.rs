@@ -1,0 +1,137 @@
+//! The `girl` command line: `girl train`, `girl eval`, `girl doctor`.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use girl::presets::{Preset, Size};
+use girl::trainer::{RunConfig, Trainer};
+use girl_envs::{EnvOptions, ObsMode};
+
+/// GIRL: model-based RL with grounded imagination.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Train an agent; resumes when the run directory already holds a run.
+    Train(TrainArgs),
+    /// Evaluate the latest checkpoint of a run and print the metrics as JSON.
+    Eval {
+        /// The run directory written by `girl train`.
+        #[arg(long)]
+        run_dir: PathBuf,
+        /// Evaluation episodes per task.
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+    },
+    /// Report what is installed (Python side, GL backends) and how to fix what is missing.
+    Doctor,
+}
+
+#[derive(clap::Args, Debug)]
+struct TrainArgs {
+    /// Env id (`native/reacher`, `dmc/cheetah-run`, `mt10/reach-v3`, ...) or `suite:NAME`
+    /// (`suite:native`, `suite:mt10`) for a multi-task run.
+    #[arg(long)]
+    env: String,
+    /// Agent preset.
+    #[arg(long, value_enum, default_value_t = Preset::Girl)]
+    preset: Preset,
+    /// Model and loop sizes: `small` for CPU runs, `paper` for tab:hyperparams.
+    #[arg(long, value_enum, default_value_t = Size::Small)]
+    size: Size,
+    /// Env steps to train for (the run stops at the end of that episode); default per size.
+    #[arg(long)]
+    steps: Option<u64>,
+    /// The run's seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Where the run lives (config, metrics.jsonl, checkpoints, replay); default runs/ENV-PRESET-SEED.
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Observations: state, pixels or both.
+    #[arg(long, value_enum, default_value_t = Obs::State)]
+    obs: Obs,
+    /// Action repeat.
+    #[arg(long, default_value_t = 1)]
+    action_repeat: usize,
+    /// DINOv2 weights (Hugging Face layout, config.json beside) for the pixel-grounded presets.
+    #[arg(long)]
+    dinov2_weights: Option<PathBuf>,
+    /// Random-action steps before learning; default per size.
+    #[arg(long)]
+    prefill: Option<u64>,
+    /// Env steps between evaluations; default per size.
+    #[arg(long)]
+    eval_every: Option<u64>,
+    /// Hide the progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum Obs {
+    State,
+    Pixels,
+    Both,
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Train(a) => {
+            let obs = match a.obs {
+                Obs::State => ObsMode::State,
+                Obs::Pixels => ObsMode::Pixels,
+                Obs::Both => ObsMode::StatePixels,
+            };
+            let opts = EnvOptions {
+                obs,
+                action_repeat: a.action_repeat,
+                ..EnvOptions::default()
+            };
+            let mut cfg = RunConfig::new(&a.env, opts, a.preset, a.size, a.seed, a.dinov2_weights)
+                .context("building the run configuration")?;
+            if let Some(s) = a.steps {
+                cfg.steps = s;
+            }
+            if let Some(p) = a.prefill {
+                cfg.prefill = p;
+            }
+            if let Some(e) = a.eval_every {
+                cfg.eval_every = e;
+            }
+            let dir = a.run_dir.unwrap_or_else(|| {
+                PathBuf::from(format!(
+                    "runs/{}-{}-{}",
+                    a.env.replace(['/', ':'], "_"),
+                    a.preset.name(),
+                    a.seed
+                ))
+            });
+            let mut t = Trainer::open(&dir, cfg)
+                .with_context(|| format!("opening run directory {}", dir.display()))?;
+            if a.quiet {
+                t = t.quiet();
+            }
+            let summary = t.run()?;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+            eprintln!("run directory: {}", dir.display());
+        }
+        Command::Eval { run_dir, episodes } => {
+            let mut t = Trainer::resume(&run_dir)
+                .with_context(|| format!("opening run directory {}", run_dir.display()))?;
+            let m = t.evaluate(episodes)?;
+            println!("{}", serde_json::to_string_pretty(&m)?);
+        }
+        Command::Doctor => {
+            println!("{}", girl_envs::doctor());
+        }
+    }
+    Ok(())
+}
