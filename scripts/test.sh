@@ -1,7 +1,13 @@
 #!/usr/bin/env bash
 # The project's test command (README, .ci/run): every crate's unit, integration, property and
-# doc tests in the debug profile (dependencies are optimised, see Cargo.toml). Examples are
-# built; benches are not run (clippy --all-targets builds them in CI).
+# doc tests in the debug profile (dependencies are optimised, see Cargo.toml), then the
+# gymnasium bridge's tests after creating its pinned Python venv (scripts/setup-python.sh).
+# Examples are built; benches are not run (clippy --all-targets builds them in CI).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo test --workspace
+
+bash scripts/setup-python.sh
+export VIRTUAL_ENV="$PWD/.venv" PYO3_PYTHON="$PWD/.venv/bin/python"
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+cargo test -p girl-envs --features gymnasium

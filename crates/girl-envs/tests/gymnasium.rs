@@ -203,3 +203,29 @@ fn doctor_sees_the_venv() {
     assert!(r.python.is_some(), "{r}");
     assert!(r.gl_backend().is_some(), "{r}");
 }
+
+#[test]
+fn every_paper_dmc_task_and_distractor_variant_constructs_and_steps() {
+    for id in girl_envs::DMC_IDS {
+        let mut env = make(id, &EnvOptions::default()).unwrap_or_else(|e| panic!("{id}: {e}"));
+        env.reset(Some(0)).unwrap();
+        env.step(&vec![0.0; env.action_space().dim()]).unwrap();
+    }
+    for id in girl_envs::DMC_DISTRACTOR_IDS {
+        let mut env = make(
+            id,
+            &EnvOptions {
+                obs: ObsMode::Pixels,
+                ..EnvOptions::default()
+            },
+        )
+        .unwrap_or_else(|e| panic!("{id}: {e}"));
+        env.reset(Some(0)).unwrap();
+        let s = env.step(&vec![0.0; env.action_space().dim()]).unwrap();
+        assert_eq!(s.obs.pixels.unwrap().data.len(), 64 * 64 * 3);
+    }
+    assert!(
+        make("dmc/Cheetah-Run-D", &EnvOptions::default()).is_err(),
+        "a distractor task needs pixels"
+    );
+}

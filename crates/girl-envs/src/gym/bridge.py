@@ -123,8 +123,10 @@ class Bridged:
         self.background = None
         self.closed = False
         import gymnasium as gym
+        if distractor and kind != "dmc":
+            raise ValueError("distractor backgrounds need MuJoCo segmentation: only dmc/* ids support them")
         if kind == "gym":
-            self.env = gym.make(name, render_mode="rgb_array" if pixels else None)
+            self.env = gym.make(name, **({"render_mode": "rgb_array"} if pixels else {}))
         elif kind == "dmc":
             import shimmy  # noqa: F401  (registers dm_control/*)
             gym.register_envs(shimmy)
@@ -144,7 +146,7 @@ class Bridged:
             import gymnasium_robotics
             gym.register_envs(gymnasium_robotics)
             ids = {"door": "AdroitHandDoor-v1", "hammer": "AdroitHandHammer-v1", "pen": "AdroitHandPen-v1"}
-            self.env = gym.make(ids[name], render_mode="rgb_array" if pixels else None, width=w, height=h) if pixels else gym.make(ids[name])
+            self.env = gym.make(ids[name], render_mode="rgb_array", width=w, height=h) if pixels else gym.make(ids[name])
         elif kind == "mt10":
             import metaworld  # noqa: F401  (registers Meta-World/*)
             kw = dict(render_mode="rgb_array", camera_name="corner2", width=w, height=h) if pixels else {}

@@ -5,19 +5,20 @@
 //! * The venv is found through `VIRTUAL_ENV` (else `.venv` in the current folder) and put on
 //!   `sys.path` with `site.addsitedir`; `build.rs` sets the rpath to the interpreter's LIBDIR.
 //! * `MUJOCO_GL` is chosen before the interpreter starts: the caller's value if set, else `egl`
-//!   if it renders, else `osmesa` (probed in a child process, see [`crate::doctor`]).
+//!   if it renders, else `osmesa` (probed in a child process, see [`crate::doctor()`]).
 //! * A Python exception, a closed env, or a NaN/inf in an observation or reward is
 //!   [`girl_traits::Error::Env`] naming the env id and the step.
 //!
 //! The Python side is `bridge.py` beside this file: every env is wrapped in an object with
 //! `reset(seed)` / `step(action)` returning float32 state, uint8 frames and plain scalars.
+//! All Python runs on one dedicated thread (see [`with_python`]).
 
 use std::ffi::CString;
-use std::sync::Once;
+use std::sync::mpsc::{channel, Sender};
+use std::sync::{Arc, Mutex, Once, OnceLock};
 
-use numpy::{PyReadonlyArray1, PyReadonlyArray3, PyUntypedArrayMethods};
+use numpy::{PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods};
 use pyo3::prelude::*;
-use pyo3::sync::PyOnceLock;
 use pyo3::types::PyModule;
 
 use girl_traits::{
@@ -30,47 +31,91 @@ use crate::{EnvError, Result};
 
 const BRIDGE_PY: &str = include_str!("bridge.py");
 
-static MODULE: PyOnceLock<std::result::Result<Py<PyModule>, String>> = PyOnceLock::new();
+type Job = Box<dyn FnOnce(Python<'_>) + Send>;
+
+/// All Python runs on one dedicated thread. MuJoCo's EGL/OSMesa contexts are bound to the
+/// thread that made them, and calling the interpreter from many threads (cargo's test
+/// threads, an agent's actors) deadlocked in the GIL hand-off in our tests; one thread fed by
+/// a channel has neither problem, and it makes [`GymEnv`] `Send`.
+static WORKER: OnceLock<Mutex<Sender<Job>>> = OnceLock::new();
+static MODULE: OnceLock<std::result::Result<Py<PyModule>, String>> = OnceLock::new();
 static ENV_SETUP: Once = Once::new();
 
 /// Picks `MUJOCO_GL` and `VIRTUAL_ENV` before the interpreter starts (Python copies the
 /// environment at start-up, so later changes would not reach `os.environ`).
 fn setup_environment() {
-    ENV_SETUP.call_once(choose_gl);
-}
-
-fn choose_gl() {
-    if std::env::var_os("MUJOCO_GL").is_none() {
-        let report = crate::doctor::gl_probe(&crate::doctor::venv_dir(), "egl");
-        let gl = if report { "egl" } else { "osmesa" };
-        // Set once, before the interpreter starts.
-        std::env::set_var("MUJOCO_GL", gl);
-        std::env::set_var("PYOPENGL_PLATFORM", gl);
-    } else if std::env::var_os("PYOPENGL_PLATFORM").is_none() {
-        let gl = std::env::var("MUJOCO_GL").unwrap_or_default();
-        std::env::set_var("PYOPENGL_PLATFORM", gl);
-    }
-    if std::env::var_os("VIRTUAL_ENV").is_none() {
-        if let Ok(abs) = std::fs::canonicalize(".venv") {
-            std::env::set_var("VIRTUAL_ENV", abs);
+    ENV_SETUP.call_once(|| {
+        if std::env::var_os("VIRTUAL_ENV").is_none() {
+            if let Ok(abs) = std::fs::canonicalize(".venv") {
+                std::env::set_var("VIRTUAL_ENV", abs);
+            }
         }
+        if std::env::var_os("MUJOCO_GL").is_none() {
+            let gl = if crate::doctor::gl_probe(&crate::doctor::venv_dir(), "egl") {
+                "egl"
+            } else {
+                "osmesa"
+            };
+            std::env::set_var("MUJOCO_GL", gl);
+        }
+        if std::env::var_os("PYOPENGL_PLATFORM").is_none() {
+            let gl = std::env::var("MUJOCO_GL").unwrap_or_default();
+            std::env::set_var("PYOPENGL_PLATFORM", gl);
+        }
+    });
+}
+
+fn dead(context: &str) -> Error {
+    Error::Env {
+        env: context.to_string(),
+        step: 0,
+        message: "the embedded Python interpreter is gone (its thread died); restart the process"
+            .into(),
     }
 }
 
-/// Runs `f` with the embedded interpreter, set up as the bridge needs it (`MUJOCO_GL`,
-/// `VIRTUAL_ENV` and the venv on `sys.path`). Use this rather than `Python::attach` for the
-/// first Python call of a process.
-pub fn with_python<R>(f: impl for<'py> FnOnce(Python<'py>) -> R) -> Result<R> {
-    setup_environment();
-    Python::attach(|py| {
-        module(py)?;
-        Ok(f(py))
-    })
+/// Runs `f` on the Python thread and waits for its result; `Err` if the interpreter is gone.
+fn on_python<R: Send + 'static>(
+    context: &str,
+    f: impl FnOnce(Python<'_>) -> R + Send + 'static,
+) -> girl_traits::Result<R> {
+    let worker = WORKER.get_or_init(|| {
+        setup_environment();
+        let (tx, rx) = channel::<Job>();
+        std::thread::Builder::new()
+            .name("girl-envs-python".into())
+            .spawn(move || {
+                for job in rx {
+                    Python::attach(job);
+                }
+            })
+            .expect("spawning the Python thread");
+        Mutex::new(tx)
+    });
+    let (tx, rx) = channel();
+    let job: Job = Box::new(move |py| {
+        let _ = tx.send(f(py));
+    });
+    worker
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .send(job)
+        .map_err(|_| dead(context))?;
+    rx.recv().map_err(|_| dead(context))
 }
 
-/// The bridge module, loaded once per process.
+/// Runs `f` with the embedded interpreter on the bridge's Python thread, set up as the bridge
+/// needs it (`MUJOCO_GL`, `VIRTUAL_ENV`, the venv on `sys.path`).
+pub fn with_python<R: Send + 'static>(
+    f: impl FnOnce(Python<'_>) -> R + Send + 'static,
+) -> Result<R> {
+    let r = on_python("gymnasium bridge", move |py| module(py).map(|_| f(py)))?;
+    r
+}
+
+/// The bridge module, loaded once per process (on the Python thread).
 fn module(py: Python<'_>) -> Result<Bound<'_, PyModule>> {
-    let m = MODULE.get_or_init(py, || {
+    let m = MODULE.get_or_init(|| {
         let code = CString::new(BRIDGE_PY).map_err(|e| e.to_string())?;
         PyModule::from_code(py, &code, c"girl_envs_bridge.py", c"girl_envs_bridge")
             .map(|m| m.unbind())
@@ -113,7 +158,7 @@ fn py_message(py: Python<'_>, e: &PyErr) -> String {
     }
 }
 
-/// Splits a bridge id into the Python side's `(kind, name)`.
+/// Splits a bridge id into the Python side's `(kind, name, distractor)`.
 fn parse(id: &str) -> Option<(&'static str, String, bool)> {
     let (prefix, rest) = id.split_once('/')?;
     Some(match prefix {
@@ -140,10 +185,31 @@ fn parse(id: &str) -> Option<(&'static str, String, bool)> {
     })
 }
 
-/// An env living in the embedded Python.
+/// What one `reset`/`step` brings back from Python, as owned Rust values.
+struct Raw {
+    state: Option<Vec<f32>>,
+    pixels: Option<(Vec<usize>, Vec<u8>)>,
+    reward: f64,
+    terminated: bool,
+    truncated: bool,
+    success: Option<bool>,
+}
+
+fn raw(state: Option<PyReadonlyArray1<'_, f32>>, pixels: Option<PyReadonlyArray3<'_, u8>>) -> Raw {
+    Raw {
+        state: state.map(|a| a.as_array().to_vec()),
+        pixels: pixels.map(|p| (p.shape().to_vec(), p.as_array().iter().copied().collect())),
+        reward: 0.0,
+        terminated: false,
+        truncated: false,
+        success: None,
+    }
+}
+
+/// An env living in the embedded Python (on the bridge's Python thread).
 pub struct GymEnv {
     id: String,
-    handle: Py<PyAny>,
+    handle: Arc<Py<PyAny>>,
     obs_space: ObservationSpace,
     act_space: BoxSpace,
     limit: Option<usize>,
@@ -155,6 +221,14 @@ pub struct GymEnv {
 /// Builds a bridge env (see [`crate::make`] for the ids).
 pub fn make(id: &str, opts: &EnvOptions) -> Result<Box<dyn Env>> {
     Ok(Box::new(GymEnv::new(id, opts)?))
+}
+
+struct Built {
+    handle: Py<PyAny>,
+    low: Vec<f32>,
+    high: Vec<f32>,
+    obs_dim: usize,
+    limit: Option<usize>,
 }
 
 impl GymEnv {
@@ -177,113 +251,123 @@ impl GymEnv {
             )
             .into());
         }
-        setup_environment();
-        Python::attach(|py| {
+        let (want_state, want_pixels, h, w, repeat) = (
+            opts.obs.has_state(),
+            opts.obs.has_pixels(),
+            opts.height,
+            opts.width,
+            opts.action_repeat,
+        );
+        let id_owned = id.to_string();
+        let built = on_python(id, move |py| -> Result<Built> {
             let m = module(py)?;
             let err = |e: PyErr| {
                 EnvError::Traits(Error::Env {
-                    env: id.to_string(),
+                    env: id_owned.clone(),
                     step: 0,
                     message: py_message(py, &e),
                 })
             };
-            let h = m
+            let hnd = m
                 .getattr("make")
                 .and_then(|f| {
                     f.call1((
                         kind,
                         name.as_str(),
-                        opts.obs.has_state(),
-                        opts.obs.has_pixels(),
-                        opts.height,
-                        opts.width,
-                        opts.action_repeat,
+                        want_state,
+                        want_pixels,
+                        h,
+                        w,
+                        repeat,
                         distract,
                         frames,
                     ))
                 })
                 .map_err(err)?;
-            let low: PyReadonlyArray1<'_, f32> = h
+            let low: PyReadonlyArray1<'_, f32> = hnd
                 .getattr("act_low")
-                .and_then(|v| v.extract().map_err(Into::into))
+                .and_then(|v| v.extract())
                 .map_err(err)?;
-            let high: PyReadonlyArray1<'_, f32> = h
+            let high: PyReadonlyArray1<'_, f32> = hnd
                 .getattr("act_high")
-                .and_then(|v| v.extract().map_err(Into::into))
+                .and_then(|v| v.extract())
                 .map_err(err)?;
-            let act_space = BoxSpace::new(low.as_array().to_vec(), high.as_array().to_vec())?;
-            let obs_dim: usize = h
+            let obs_dim: usize = hnd
                 .getattr("obs_dim")
                 .and_then(|v| v.extract())
                 .map_err(err)?;
-            let py_limit: Option<usize> =
-                h.getattr("limit").and_then(|v| v.extract()).map_err(err)?;
-            let limit = opts.max_episode_steps.or(py_limit);
-            let state = opts
-                .obs
-                .has_state()
-                .then(|| BoxSpace::uniform(obs_dim, f32::NEG_INFINITY, f32::INFINITY))
-                .transpose()?;
-            let pixels = opts.obs.has_pixels().then_some(PixelSpace {
-                height: opts.height,
-                width: opts.width,
-                channels: 3,
-            });
-            Ok(Self {
-                id: id.to_string(),
-                handle: h.unbind(),
-                obs_space: ObservationSpace { state, pixels },
-                act_space,
+            let limit: Option<usize> = hnd
+                .getattr("limit")
+                .and_then(|v| v.extract())
+                .map_err(err)?;
+            Ok(Built {
+                low: low.as_array().to_vec(),
+                high: high.as_array().to_vec(),
+                obs_dim,
                 limit,
-                t: 0,
-                live: false,
-                closed: false,
+                handle: hnd.unbind(),
             })
+        })??;
+        let act_space = BoxSpace::new(built.low, built.high)?;
+        let state = want_state
+            .then(|| BoxSpace::uniform(built.obs_dim, f32::NEG_INFINITY, f32::INFINITY))
+            .transpose()?;
+        let pixels = want_pixels.then_some(PixelSpace {
+            height: h,
+            width: w,
+            channels: 3,
+        });
+        Ok(Self {
+            id: id.to_string(),
+            handle: Arc::new(built.handle),
+            obs_space: ObservationSpace { state, pixels },
+            act_space,
+            limit: opts.max_episode_steps.or(built.limit),
+            t: 0,
+            live: false,
+            closed: false,
         })
     }
 
-    fn error(&self, message: String) -> Error {
+    fn error(&self, step: usize, message: String) -> Error {
         Error::Env {
             env: self.id.clone(),
-            step: self.t,
+            step,
             message,
         }
     }
 
-    fn convert(
-        &self,
-        state: Option<PyReadonlyArray1<'_, f32>>,
-        pixels: Option<PyReadonlyArray3<'_, u8>>,
-    ) -> girl_traits::Result<Observation> {
-        let state = match state {
-            Some(a) => Some(a.as_array().to_vec()),
-            None => None,
-        };
+    fn observation(&self, step: usize, r: &mut Raw) -> girl_traits::Result<Observation> {
+        let state = r.state.take();
         if let (Some(s), Some(b)) = (&state, &self.obs_space.state) {
             if s.len() != b.dim() {
-                return Err(self.error(format!(
-                    "observation has {} entries, the space says {}",
-                    s.len(),
-                    b.dim()
-                )));
+                return Err(self.error(
+                    step,
+                    format!(
+                        "observation has {} entries, the space says {}",
+                        s.len(),
+                        b.dim()
+                    ),
+                ));
             }
         }
-        let pixels = match (pixels, self.obs_space.pixels) {
-            (Some(p), Some(space)) => {
-                let shape = p.shape().to_vec();
+        let pixels = match (r.pixels.take(), self.obs_space.pixels) {
+            (Some((shape, data)), Some(space)) => {
                 if shape != [space.height, space.width, 3] {
-                    return Err(self.error(format!(
-                        "frame of shape {shape:?}, expected [{}, {}, 3]",
-                        space.height, space.width
-                    )));
+                    return Err(self.error(
+                        step,
+                        format!(
+                            "frame of shape {shape:?}, expected [{}, {}, 3]",
+                            space.height, space.width
+                        ),
+                    ));
                 }
-                Some(Image {
-                    space,
-                    data: p.as_array().iter().copied().collect(),
-                })
+                Some(Image { space, data })
             }
             (None, None) => None,
-            _ => return Err(self.error("the frame and the observation space disagree".into())),
+            _ => {
+                return Err(self.error(step, "the frame and the observation space disagree".into()))
+            }
         };
         Ok(Observation { state, pixels })
     }
@@ -291,18 +375,22 @@ impl GymEnv {
     /// For distractor DMC tasks: which pixels of the last frame were background (MuJoCo's
     /// segmentation: no geom, or the floor) and so were replaced by the distractor.
     pub fn background_mask(&self) -> Option<Vec<bool>> {
-        Python::attach(|py| {
-            let m = self.handle.bind(py).getattr("last_mask").ok()?;
-            let a: numpy::PyReadonlyArray2<'_, bool> = m.extract().ok()?;
-            Some(a.as_array().iter().copied().collect())
+        let h = Arc::clone(&self.handle);
+        on_python(&self.id, move |py| {
+            let m = h.bind(py).getattr("last_mask").ok()?;
+            let a: PyReadonlyArray2<'_, bool> = m.extract().ok()?;
+            Some(a.as_array().iter().copied().collect::<Vec<bool>>())
         })
+        .ok()
+        .flatten()
     }
 
     /// Closes the Python env; later calls are errors naming the env.
     pub fn close(&mut self) {
         if !self.closed {
-            Python::attach(|py| {
-                let _ = self.handle.bind(py).call_method0("close");
+            let h = Arc::clone(&self.handle);
+            let _ = on_python(&self.id, move |py| {
+                let _ = h.bind(py).call_method0("close");
             });
             self.closed = true;
             self.live = false;
@@ -313,6 +401,9 @@ impl GymEnv {
 impl Drop for GymEnv {
     fn drop(&mut self) {
         self.close();
+        // Release the Python object on the Python thread.
+        let h = Arc::clone(&self.handle);
+        let _ = on_python(&self.id, move |_py| drop(h));
     }
 }
 
@@ -335,31 +426,36 @@ impl Env for GymEnv {
 
     fn reset(&mut self, seed: Option<u64>) -> girl_traits::Result<(Observation, Info)> {
         if self.closed {
-            return Err(self.error("the Python env was closed".into()));
+            return Err(self.error(self.t, "the Python env was closed".into()));
         }
         self.t = 0;
-        let (obs, success) = Python::attach(|py| {
-            let r = self
-                .handle
+        let (h, id) = (Arc::clone(&self.handle), self.id.clone());
+        let mut r = on_python(&self.id, move |py| {
+            let res = h
                 .bind(py)
                 .call_method1("reset", (seed,))
-                .map_err(|e| self.error(py_message(py, &e)))?;
-            type Out<'py> = (
-                Option<PyReadonlyArray1<'py, f32>>,
-                Option<PyReadonlyArray3<'py, u8>>,
+                .map_err(|e| py_message(py, &e))?;
+            let (s, p, ok): (
+                Option<PyReadonlyArray1<'_, f32>>,
+                Option<PyReadonlyArray3<'_, u8>>,
                 Option<bool>,
-            );
-            let (s, p, ok): Out<'_> = r
-                .extract()
-                .map_err(|e: PyErr| self.error(py_message(py, &e)))?;
-            Ok::<_, Error>((self.convert(s, p)?, ok))
+            ) = res.extract().map_err(|e: PyErr| py_message(py, &e))?;
+            let mut r = raw(s, p);
+            r.success = ok;
+            Ok::<_, String>(r)
+        })?
+        .map_err(|m| Error::Env {
+            env: id,
+            step: 0,
+            message: m,
         })?;
+        let obs = self.observation(0, &mut r)?;
         check_finite_step(&self.id, 0, obs.state.as_deref(), 0.0)?;
         self.live = true;
         Ok((
             obs,
             Info {
-                success,
+                success: r.success,
                 ..Info::default()
             },
         ))
@@ -367,7 +463,7 @@ impl Env for GymEnv {
 
     fn step(&mut self, action: &[f32]) -> girl_traits::Result<Step> {
         if self.closed {
-            return Err(self.error("the Python env was closed".into()));
+            return Err(self.error(self.t, "the Python env was closed".into()));
         }
         if !self.live {
             return Err(Error::NeedsReset {
@@ -376,17 +472,13 @@ impl Env for GymEnv {
         }
         let a = self.act_space.clip_action(&self.id, action)?;
         let step = self.t + 1;
-        let (obs, reward, terminated, mut truncated, success) = Python::attach(|py| {
+        let h = Arc::clone(&self.handle);
+        let mut r = on_python(&self.id, move |py| {
             let arr = numpy::PyArray1::from_vec(py, a);
-            let r = self
-                .handle
+            let res = h
                 .bind(py)
                 .call_method1("step", (arr,))
-                .map_err(|e| Error::Env {
-                    env: self.id.clone(),
-                    step,
-                    message: py_message(py, &e),
-                })?;
+                .map_err(|e| py_message(py, &e))?;
             type Out<'py> = (
                 Option<PyReadonlyArray1<'py, f32>>,
                 Option<PyReadonlyArray3<'py, u8>>,
@@ -396,31 +488,32 @@ impl Env for GymEnv {
                 Option<bool>,
             );
             let (s, p, rew, term, trunc, ok): Out<'_> =
-                r.extract().map_err(|e: PyErr| Error::Env {
-                    env: self.id.clone(),
-                    step,
-                    message: py_message(py, &e),
-                })?;
-            Ok::<_, Error>((self.convert(s, p)?, rew, term, trunc, ok))
-        })?;
+                res.extract().map_err(|e: PyErr| py_message(py, &e))?;
+            let mut r = raw(s, p);
+            (r.reward, r.terminated, r.truncated, r.success) = (rew, term, trunc, ok);
+            Ok::<_, String>(r)
+        })?
+        .map_err(|m| self.error(step, m))?;
         self.t = step;
-        if let Err(e) = check_finite_step(&self.id, step, obs.state.as_deref(), reward) {
+        let obs = self.observation(step, &mut r)?;
+        if let Err(e) = check_finite_step(&self.id, step, obs.state.as_deref(), r.reward) {
             self.live = false;
             return Err(e);
         }
+        let mut truncated = r.truncated;
         if let Some(l) = self.limit {
-            if self.t >= l && !terminated {
+            if self.t >= l && !r.terminated {
                 truncated = true;
             }
         }
-        self.live = !(terminated || truncated);
+        self.live = !(r.terminated || truncated);
         Ok(Step {
             obs,
-            reward,
-            terminated,
+            reward: r.reward,
+            terminated: r.terminated,
             truncated,
             info: Info {
-                success,
+                success: r.success,
                 ..Info::default()
             },
         })
