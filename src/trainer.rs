@@ -477,17 +477,7 @@ impl Trainer {
         first: bool,
         terminal: bool,
     ) -> Result<()> {
-        let px = obs.pixels.as_ref().map(|p| p.data.as_slice());
-        self.replays[task].push(&StepRecord {
-            state: obs.state.as_deref(),
-            pixels: px,
-            action,
-            reward: reward as f32,
-            is_first: first,
-            is_terminal: terminal,
-            task: task as u32,
-            features: None,
-        })
+        self.replays[task].push(&record(task, obs, action, reward, first, terminal))
     }
 
     fn train_episode(&mut self, bar: &indicatif::ProgressBar) -> Result<f64> {
@@ -574,16 +564,14 @@ impl Trainer {
                         memory_budget: None,
                     },
                 )?;
-                held.push(&StepRecord {
-                    state: obs.state.as_deref(),
-                    pixels: obs.pixels.as_ref().map(|p| p.data.as_slice()),
-                    action: &vec![0.0; layout.action_dim],
-                    reward: 0.0,
-                    is_first: true,
-                    is_terminal: false,
-                    task: task as u32,
-                    features: None,
-                })?;
+                held.push(&record(
+                    task,
+                    &obs,
+                    &vec![0.0; layout.action_dim],
+                    0.0,
+                    true,
+                    false,
+                ))?;
                 loop {
                     let a = self.agent.act(&mut st, &obs, first, task, false)?;
                     first = false;
@@ -592,16 +580,7 @@ impl Trainer {
                     if let Some(x) = s.info.success {
                         success = Some(success.unwrap_or(false) || x);
                     }
-                    held.push(&StepRecord {
-                        state: s.obs.state.as_deref(),
-                        pixels: s.obs.pixels.as_ref().map(|p| p.data.as_slice()),
-                        action: &a,
-                        reward: s.reward as f32,
-                        is_first: false,
-                        is_terminal: s.terminated,
-                        task: task as u32,
-                        features: None,
-                    })?;
+                    held.push(&record(task, &s.obs, &a, s.reward, false, s.terminated))?;
                     if s.done() {
                         break;
                     }
@@ -683,6 +662,27 @@ impl Trainer {
             .into_iter()
             .map(|(k, t)| Ok((k, t.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?)))
             .collect()
+    }
+}
+
+/// The replay row of an env observation (no cached features).
+fn record<'a>(
+    task: usize,
+    obs: &'a Observation,
+    action: &'a [f32],
+    reward: f64,
+    first: bool,
+    terminal: bool,
+) -> StepRecord<'a> {
+    StepRecord {
+        state: obs.state.as_deref(),
+        pixels: obs.pixels.as_ref().map(|p| p.data.as_slice()),
+        action,
+        reward: reward as f32,
+        is_first: first,
+        is_terminal: terminal,
+        task: task as u32,
+        features: None,
     }
 }
 

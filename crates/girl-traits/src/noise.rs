@@ -48,10 +48,7 @@ impl Noise {
         dtype: DType,
         device: &Device,
     ) -> Result<Tensor> {
-        let shape = shape.into();
-        let n = shape.elem_count();
-        let data: Vec<f64> = (0..n).map(|_| self.rng.sample(StandardNormal)).collect();
-        Ok(Tensor::from_vec(data, shape, device)?.to_dtype(dtype)?)
+        self.fill(shape, dtype, device, |rng| rng.sample(StandardNormal))
     }
 
     /// A tensor of i.i.d. U[0, 1) draws.
@@ -61,9 +58,21 @@ impl Noise {
         dtype: DType,
         device: &Device,
     ) -> Result<Tensor> {
+        self.fill(shape, dtype, device, |rng| rng.random::<f64>())
+    }
+
+    /// A tensor of draws `draw(rng)`, made in f64 and converted to `dtype`.
+    fn fill(
+        &mut self,
+        shape: impl Into<Shape>,
+        dtype: DType,
+        device: &Device,
+        mut draw: impl FnMut(&mut ChaCha8Rng) -> f64,
+    ) -> Result<Tensor> {
         let shape = shape.into();
-        let n = shape.elem_count();
-        let data: Vec<f64> = (0..n).map(|_| self.rng.random::<f64>()).collect();
+        let data: Vec<f64> = (0..shape.elem_count())
+            .map(|_| draw(&mut self.rng))
+            .collect();
         Ok(Tensor::from_vec(data, shape, device)?.to_dtype(dtype)?)
     }
 
