@@ -77,12 +77,15 @@ impl ActorCriticConfig {
         }
     }
 
-    /// A CPU-sized preset: 128 hidden units, faster learning rates.
+    /// A CPU-sized preset: 128 hidden units, faster learning rates, and an entropy bonus of
+    /// 10⁻² (with 3·10⁻⁴ the tanh-squashed actor saturates within a few hundred updates on
+    /// the native tasks and stops exploring; measured in `docs/benchmarks.md`).
     pub fn small() -> Self {
         Self {
             hidden: 128,
             actor_lr: 3e-4,
             critic_lr: 3e-4,
+            entropy: 1e-2,
             ..Self::paper()
         }
     }

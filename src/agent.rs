@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::actor_critic::{ActorCritic, Imagined};
 use crate::batch::{grounder_batch, observations, sequence_batch, single};
+use crate::normalise::StateNorm;
 use crate::replay::{Batch, StepLayout};
 use crate::{Error, Result};
 
@@ -33,6 +34,9 @@ pub struct UpdateConfig {
     pub intrinsic: f64,
     /// How EIG is estimated for the intrinsic reward.
     pub intrinsic_eig: EigEstimator,
+    /// Normalise state observations with statistics of the prefill data (see
+    /// [`crate::normalise`]); the trainer fits them before the first update. True.
+    pub normalise_states: bool,
 }
 
 impl Default for UpdateConfig {
@@ -43,6 +47,7 @@ impl Default for UpdateConfig {
             horizon: 15,
             intrinsic: 0.01,
             intrinsic_eig: EigEstimator::Bhattacharyya,
+            normalise_states: true,
         }
     }
 }
@@ -91,6 +96,7 @@ pub struct Agent {
     tasks: usize,
     noise: Noise,
     policy_noise: Noise,
+    state_norm: Option<StateNorm>,
 }
 
 /// What the agent keeps between env steps while acting.
@@ -164,6 +170,7 @@ impl Agent {
             tasks,
             noise: Noise::new(seed ^ 0x5eed),
             policy_noise: Noise::new(seed ^ 0xac7),
+            state_norm: None,
         })
     }
 
@@ -187,6 +194,33 @@ impl Agent {
         &self.layout
     }
 
+    /// The state normaliser, once fitted.
+    pub fn state_norm(&self) -> Option<&StateNorm> {
+        self.state_norm.as_ref()
+    }
+
+    /// Sets the state normaliser (the trainer fits it on the prefill data; `None` feeds raw
+    /// states). Its dimension must match the layout's.
+    pub fn set_state_norm(&mut self, norm: Option<StateNorm>) -> Result<()> {
+        if let Some(n) = &norm {
+            if n.dim() != self.layout.state_dim || n.std.len() != n.dim() {
+                return Err(TraitsError::shape(
+                    "state normaliser",
+                    self.layout.state_dim,
+                    (n.mean.len(), n.std.len()),
+                )
+                .into());
+            }
+        }
+        self.state_norm = norm;
+        Ok(())
+    }
+
+    /// Whether the agent wants a state normaliser fitted and has none yet.
+    pub fn wants_state_norm(&self) -> bool {
+        self.cfg.normalise_states && self.layout.state_dim > 0 && self.state_norm.is_none()
+    }
+
     fn multitask(&self) -> bool {
         self.tasks > 1
     }
@@ -198,6 +232,21 @@ impl Agent {
     pub fn update(&mut self, batch: &Batch, env_step: u64) -> Result<Metrics> {
         let dev = self.wm.device().clone();
         let clock = std::time::Instant::now();
+        let normalised;
+        let batch = match &self.state_norm {
+            Some(n) => {
+                normalised = Batch {
+                    states: {
+                        let mut s = batch.states.clone();
+                        n.apply(&mut s);
+                        s
+                    },
+                    ..batch.clone()
+                };
+                &normalised
+            }
+            None => batch,
+        };
         let obs = observations(batch, &self.layout, &dev)?;
         let input = grounder_batch(self.grounder.as_ref(), batch, &obs, &self.layout, &dev)?;
         let c =
@@ -355,6 +404,18 @@ impl Agent {
         explore: bool,
     ) -> Result<Vec<f32>> {
         let dev = self.wm.device().clone();
+        let normalised;
+        let obs = match (&self.state_norm, &obs.state) {
+            (Some(n), Some(s)) => {
+                let mut o = obs.clone();
+                let mut s = s.clone();
+                n.apply(&mut s);
+                o.state = Some(s);
+                normalised = o;
+                &normalised
+            }
+            _ => obs,
+        };
         let o = single(obs, &self.layout, &dev)?;
         let prev = Tensor::from_vec(state.prev_action.clone(), (1, self.layout.action_dim), &dev)?;
         let first = Tensor::new(&[if is_first { 1f32 } else { 0.0 }], &dev)?;
@@ -433,6 +494,7 @@ impl Agent {
             return_norm: self.ac.return_norm().clone(),
             noise: self.noise.state(),
             policy_noise: self.policy_noise.state(),
+            state_norm: self.state_norm.clone(),
         }
     }
 
@@ -453,7 +515,7 @@ impl Agent {
         self.ac.set_return_norm(s.return_norm);
         self.noise = Noise::from_state(&s.noise);
         self.policy_noise = Noise::from_state(&s.policy_noise);
-        Ok(())
+        self.set_state_norm(s.state_norm)
     }
 }
 
@@ -468,4 +530,7 @@ pub struct AgentState {
     pub noise: girl_traits::NoiseState,
     /// The policy's noise stream.
     pub policy_noise: girl_traits::NoiseState,
+    /// The state normaliser (absent before the first update, or when disabled).
+    #[serde(default)]
+    pub state_norm: Option<StateNorm>,
 }

@@ -1,8 +1,10 @@
 //! # girl
 //!
-//! The agent package of GIRL. Today it holds the replay buffer ([`replay`]) and atomic file
-//! writes ([`fsio`]); the agent, trainer and CLI build on them. The parts are re-exported:
-//! [`traits`] (girl-traits) and [`trust`] (girl-trust).
+//! The agent package of GIRL: the actor–critic ([`actor_critic`]), the agent that composes it
+//! with a world model, a grounder and a trust region ([`agent`]), the replay buffer
+//! ([`replay`]), the state normaliser ([`normalise`]), presets ([`presets`]), the trainer with
+//! checkpoints and exact resume ([`trainer`]) and atomic file writes ([`fsio`]). The parts are
+//! re-exported: [`traits`] (girl-traits) and [`trust`] (girl-trust).
 
 pub mod actor_critic;
 pub mod agent;
@@ -10,6 +12,7 @@ pub mod batch;
 pub mod checkpoint;
 mod error;
 pub mod fsio;
+pub mod normalise;
 pub mod presets;
 pub mod replay;
 pub mod returns;

@@ -235,6 +235,24 @@ impl Replay {
         self.total
     }
 
+    /// Per-dimension sums `(Σx, Σx², n)` of the stored state observations (for the agent's
+    /// state normaliser); empty sums when the layout has no state.
+    pub fn state_sums(&self) -> (Vec<f64>, Vec<f64>, u64) {
+        let d = self.layout.state_dim;
+        let (mut s, mut s2) = (vec![0f64; d], vec![0f64; d]);
+        if d == 0 {
+            return (s, s2, 0);
+        }
+        let n = self.cols.states.len() / d;
+        for row in self.cols.states.chunks_exact(d) {
+            for (i, &x) in row.iter().enumerate() {
+                s[i] += f64::from(x);
+                s2[i] += f64::from(x) * f64::from(x);
+            }
+        }
+        (s, s2, n as u64)
+    }
+
     /// Appends one step, overwriting the oldest when full. Shapes and finiteness are checked.
     pub fn push(&mut self, rec: &StepRecord<'_>) -> Result<()> {
         let l = self.layout;

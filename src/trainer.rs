@@ -23,6 +23,7 @@ use crate::agent::{Agent, AgentParts, AgentState};
 use crate::batch::{observations, sequence_batch};
 use crate::checkpoint::CheckpointStore;
 use crate::fsio::atomic_write;
+use crate::normalise::StateNorm;
 use crate::presets::{AgentConfig, EnvSpec, Preset, Size};
 use crate::replay::{Batch, Replay, StepLayout, StepRecord};
 use crate::{Error, Result};
@@ -91,7 +92,7 @@ impl RunConfig {
             batch: if paper { 50 } else { 16 },
             seq: if paper { 50 } else { 32 },
             eval_every: if paper { 50_000 } else { 5_000 },
-            eval_episodes: if paper { 10 } else { 3 },
+            eval_episodes: 10,
             checkpoint_every: if paper { 50_000 } else { 5_000 },
             log_every: 25,
             dfm_horizon: if paper { 1000 } else { 50 },
@@ -381,6 +382,12 @@ impl Trainer {
         &self.agent
     }
 
+    /// The agent, mutably (to act with it outside the loop; changes are not checkpointed
+    /// unless the run continues).
+    pub fn agent_mut(&mut self) -> &mut Agent {
+        &mut self.agent
+    }
+
     fn log(&self, kind: &str, mut m: Metrics) -> Result<()> {
         m.insert("env_step".into(), self.state.env_step as f64);
         m.insert("updates".into(), self.state.updates as f64);
@@ -513,6 +520,10 @@ impl Trainer {
                 && self.state.env_step % self.cfg.env_steps_per_update == 0
                 && self.ready()
             {
+                if self.agent.wants_state_norm() {
+                    let replays: Vec<&Replay> = self.replays.iter().collect();
+                    self.agent.set_state_norm(StateNorm::fit(&replays))?;
+                }
                 let batch = self.sample()?;
                 let m = self.agent.update(&batch, self.state.env_step)?;
                 self.state.updates += 1;
@@ -550,6 +561,7 @@ impl Trainer {
         let mut m = Metrics::new();
         let (mut sum, mut succ, mut succ_n, mut dfm_sum, mut dfm_n) = (0.0, 0.0, 0.0, 0.0, 0.0);
         for task in 0..tasks {
+            let (mut task_ret, mut task_succ, mut task_succ_n) = (0.0, 0.0, 0.0);
             for ep in 0..episodes {
                 let seed = self.episode_seed(u64::MAX / 2 + (task * episodes + ep) as u64);
                 let (mut obs, _) = self.envs[task].reset(Some(seed))?;
@@ -587,9 +599,12 @@ impl Trainer {
                     obs = s.obs;
                 }
                 sum += ret;
+                task_ret += ret;
                 if let Some(s) = success {
                     succ += f64::from(u8::from(s));
                     succ_n += 1.0;
+                    task_succ += f64::from(u8::from(s));
+                    task_succ_n += 1.0;
                 }
                 m.insert(format!("return_task{task}_ep{ep}"), ret);
                 if ep == 0 {
@@ -598,6 +613,10 @@ impl Trainer {
                         dfm_n += 1.0;
                     }
                 }
+            }
+            m.insert(format!("return_task{task}"), task_ret / episodes as f64);
+            if task_succ_n > 0.0 {
+                m.insert(format!("success_task{task}"), task_succ / task_succ_n);
             }
         }
         m.insert("eval_return".into(), sum / (tasks * episodes) as f64);
@@ -620,7 +639,10 @@ impl Trainer {
         let horizon = self.cfg.dfm_horizon.min(len - prefix);
         // a fixed stream: measuring DFM must not move the training RNGs
         let mut rng = Noise::new(task as u64);
-        let b = held.window(0, len)?;
+        let mut b = held.window(0, len)?;
+        if let Some(n) = self.agent.state_norm() {
+            n.apply(&mut b.states);
+        }
         let dev = Device::Cpu;
         let layout = *self.agent.layout();
         let obs = observations(&b, &layout, &dev)?;

@@ -4,7 +4,8 @@ use std::path::PathBuf;
 
 use girl::presets::{Preset, Size};
 use girl::trainer::{RunConfig, Trainer};
-use girl_envs::EnvOptions;
+use girl_envs::{make, EnvOptions};
+use rand::SeedableRng;
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("girl-train-{name}-{}", std::process::id()));
@@ -59,3 +60,60 @@ fn resume_continues_exactly() {
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }
+
+/// The mean return of uniform random actions over `episodes` seeded episodes.
+fn random_return(env: &str, episodes: u64) -> f64 {
+    let mut env = make(env, &EnvOptions::default()).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);
+    let mut total = 0.0;
+    for ep in 0..episodes {
+        env.reset(Some(1000 + ep)).unwrap();
+        loop {
+            let a = env.action_space().sample(&mut rng);
+            let s = env.step(&a).unwrap();
+            total += s.reward;
+            if s.done() {
+                break;
+            }
+        }
+    }
+    total / episodes as f64
+}
+
+/// The small GIRL-NoGround preset learns `native/reach` (dense reward `exp(−d/0.1)` per step,
+/// 150 steps): after 4 000 env steps (500 random, then one update of 16 × 32 every 4 steps)
+/// the greedy policy's mean return over 10 held-out episodes beats a random policy's by 20 %
+/// (the untrained greedy policy scores about a quarter of the random one).
+/// Measured: see docs/benchmarks.md ("Learning"). Not yet passing: the run reaches 29.7 against
+/// 27.6 for a random policy on these seeds (the untrained greedy policy: 5.7), so it is ignored
+/// until the agent learns faster; run it with `cargo test --test train -- --ignored`.
+#[test]
+#[ignore = "the agent does not yet beat 1.2 × random at this budget (29.7 vs 27.6)"]
+fn small_agent_learns_native_reach() {
+    let dir = tmp("learn");
+    let mut cfg = RunConfig::new(
+        "native/reach",
+        EnvOptions::default(),
+        Preset::NoGround,
+        Size::Small,
+        0,
+        None,
+    )
+    .unwrap();
+    cfg.steps = STEPS;
+    cfg.prefill = 500;
+    cfg.eval_every = 0;
+    cfg.checkpoint_every = 1_000_000;
+    let mut t = Trainer::open(&dir, cfg).unwrap().quiet();
+    let summary = t.run().unwrap();
+    let trained = summary.last_eval["eval_return"];
+    let random = random_return("native/reach", 30);
+    eprintln!("native/reach: trained {trained:.2}, random {random:.2}");
+    assert!(
+        trained > 1.2 * random,
+        "after {STEPS} steps the greedy return {trained:.2} does not beat 1.2 × random ({random:.2})"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+const STEPS: u64 = 4000;

@@ -69,9 +69,41 @@ struct TrainArgs {
     /// Env steps between evaluations; default per size.
     #[arg(long)]
     eval_every: Option<u64>,
+    /// Override any field of the run configuration: `--set PATH=VALUE`, PATH dotted into the
+    /// JSON of `config.json` (`agent.actor_critic.entropy=0.01`, `batch=16`), VALUE JSON or a
+    /// bare string. Repeatable; an unknown PATH is an error.
+    #[arg(long = "set", value_name = "PATH=VALUE")]
+    set: Vec<String>,
     /// Hide the progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+/// Applies `--set PATH=VALUE` overrides to a run configuration through its JSON form.
+fn apply_overrides(cfg: RunConfig, sets: &[String]) -> Result<RunConfig> {
+    if sets.is_empty() {
+        return Ok(cfg);
+    }
+    let mut v = serde_json::to_value(&cfg)?;
+    for s in sets {
+        let (path, value) = s
+            .split_once('=')
+            .with_context(|| format!("--set {s}: expected PATH=VALUE"))?;
+        let value: serde_json::Value = serde_json::from_str(value)
+            .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
+        let mut at = &mut v;
+        for key in path.split('.') {
+            at = at
+                .get_mut(key)
+                .with_context(|| format!("--set {s}: no field `{key}` in the run configuration"))?;
+        }
+        *at = value;
+    }
+    let cfg: RunConfig =
+        serde_json::from_value(v).context("--set: the overridden configuration")?;
+    cfg.validate()
+        .context("--set: the overridden configuration")?;
+    Ok(cfg)
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -106,6 +138,7 @@ fn main() -> Result<()> {
             if let Some(e) = a.eval_every {
                 cfg.eval_every = e;
             }
+            let cfg = apply_overrides(cfg, &a.set)?;
             let dir = a.run_dir.unwrap_or_else(|| {
                 PathBuf::from(format!(
                     "runs/{}-{}-{}",

@@ -65,6 +65,7 @@ pub fn native_task(id: &str) -> Option<Box<dyn Task>> {
 /// Every id `make` accepts in this build; `gym/<id>` stands for any gymnasium id.
 pub fn known_ids() -> Vec<String> {
     let mut v: Vec<String> = NATIVE_IDS.iter().map(|s| (*s).to_string()).collect();
+    v.push("debug/line".into());
     if cfg!(feature = "gymnasium") {
         for s in DMC_IDS
             .iter()
@@ -109,6 +110,13 @@ pub fn make_native(id: &str, opts: &EnvOptions) -> Result<NativeEnv> {
 /// # Ok::<(), girl_envs::EnvError>(())
 /// ```
 pub fn make(id: &str, opts: &EnvOptions) -> Result<Box<dyn Env>> {
+    if id == "debug/line" {
+        // girl-traits' contract env (`x ← clip(x + 0.1a)`, reward −|x|): the smallest task on
+        // which an agent must beat a random policy, for debugging learners
+        return Ok(Box::new(girl_traits::LineEnv::new(
+            opts.obs != crate::ObsMode::State,
+        )));
+    }
     if id.starts_with("native/") {
         return Ok(Box::new(make_native(id, opts)?));
     }

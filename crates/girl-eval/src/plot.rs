@@ -97,7 +97,12 @@ fn tick(v: &f64) -> String {
 }
 
 fn padded(lo: f64, hi: f64) -> (f64, f64) {
-    let span = (hi - lo).abs().max(1e-9);
+    let span = (hi - lo).abs();
+    if span < 1e-9 {
+        // every value equal (e.g. all success rates 0): a unit-wide axis around it
+        let half = 0.5 * lo.abs().max(1.0);
+        return (lo - half, hi + half);
+    }
     (lo - 0.08 * span, hi + 0.08 * span)
 }
 

@@ -95,6 +95,15 @@ pub struct LossConfig {
     pub reward: f64,
     /// Weight of the continue-flag BCE (1).
     pub continuation: f64,
+    /// Free nats: the drift term of the loss is `max(free_nats, Δ)` per position, so that the
+    /// posterior may carry this much information about the observation at no cost (1, as
+    /// DreamerV3). Without it a low-dimensional state decoder loses to the KL and the posterior
+    /// collapses onto the prior. The trust region still sees the unclipped Δ.
+    pub free_nats: f64,
+    /// KL balancing (DreamerV2): the share of the β-weighted drift whose gradient trains the
+    /// prior (`KL(sg q ‖ p)`); the rest (`KL(q ‖ sg p)`) trains the posterior. The forward
+    /// value stays `β·Δ` for any share. 0.8.
+    pub kl_balance: f64,
     /// Estimators of EIG and RPL for the trust region's statistics.
     pub signals: SignalConfig,
 }
@@ -106,6 +115,8 @@ impl Default for LossConfig {
             semantic: 1.0,
             reward: 1.0,
             continuation: 1.0,
+            free_nats: 1.0,
+            kl_balance: 0.8,
             signals: SignalConfig::default(),
         }
     }
@@ -275,10 +286,17 @@ impl RssmConfig {
             ("loss.semantic", l.semantic),
             ("loss.reward", l.reward),
             ("loss.continuation", l.continuation),
+            ("loss.free_nats", l.free_nats),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(invalid(what, format!("{v} is not a non-negative number")));
             }
+        }
+        if !(0.0..=1.0).contains(&l.kl_balance) {
+            return Err(invalid(
+                "loss.kl_balance",
+                format!("{} is outside [0, 1]", l.kl_balance),
+            ));
         }
         Ok(())
     }

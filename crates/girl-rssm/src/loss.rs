@@ -2,7 +2,7 @@
 //! `J_GIRL = J_I-ELBO − μ·L_cm` (eq:cm_loss), plus the semantic head's regression.
 
 use candle_core::{DType, Tensor};
-use girl_traits::{softplus, DriftStats, Noise, TrustRegion};
+use girl_traits::{drift, softplus, DiagGaussian, DriftStats, Noise, TrustRegion};
 use girl_trust::Signals;
 use serde::{Deserialize, Serialize};
 
@@ -102,6 +102,25 @@ impl Loss {
 }
 
 impl Rssm {
+    /// The drift term the loss minimises, per position: KL balancing and free nats applied to
+    /// `Δ = (1/K) Σ_k KL(q ‖ p_k)`. Its value equals `max(free_nats, Δ)` for any balance.
+    fn balanced_drift(&self, q: &DiagGaussian, members: &DiagGaussian) -> Result<Tensor> {
+        let l = &self.cfg.loss;
+        let free = |d: Tensor| -> Result<Tensor> {
+            if l.free_nats > 0.0 {
+                Ok(d.maximum(l.free_nats)?)
+            } else {
+                Ok(d)
+            }
+        };
+        let dynamics = free(drift(&q.detach(), members)?)?;
+        if l.kl_balance >= 1.0 {
+            return Ok(dynamics);
+        }
+        let representation = free(drift(q, &members.detach())?)?;
+        Ok(((dynamics * l.kl_balance)? + (representation * (1.0 - l.kl_balance))?)?)
+    }
+
     /// The loss of eq:full on a batch. β for sequence b is `trust.beta(task_b)` (task 0 without
     /// tasks). Every non-recurrent part (decoders, heads, the K prior members, Ψ, f_ψ) runs once
     /// over all B·T positions. `env_step` is recorded in the returned [`DriftStats`].
@@ -156,7 +175,7 @@ impl Rssm {
         let beta = Tensor::from_vec(betas, (b, 1), &self.device)?
             .broadcast_as((b, t))?
             .reshape(n)?;
-        let weighted = (&sig.drift * beta)?;
+        let weighted = (self.balanced_drift(&q, &members)? * beta)?;
 
         let c_sg = c.detach();
         let consistency = (self.project(&z)? - &c_sg)?.sqr()?.sum(1)?;

@@ -27,7 +27,9 @@ fn grad_mass(grads: &candle_core::backprop::GradStore, vars: &[Var]) -> f64 {
 
 #[test]
 fn each_group_gets_gradient_from_exactly_its_losses() {
-    let cfg = tiny(ObsConfig::mixed(3, 8)).with_tasks(2);
+    let mut cfg = tiny(ObsConfig::mixed(3, 8)).with_tasks(2);
+    // free nats off: the drift term's gradient is the plain KL's (tested below with them on)
+    cfg.loss.free_nats = 0.0;
     let model = Rssm::new(cfg.clone(), &Device::Cpu, 3).unwrap();
     let mut batch = synthetic(&cfg, 3, 5, 4, Some(2));
     let c_var = Var::from_tensor(&batch.grounding).unwrap();
@@ -87,6 +89,16 @@ fn each_group_gets_gradient_from_exactly_its_losses() {
             "total: {g:?}"
         );
     }
+    // with free nats above every position's drift, the prior gets nothing from the total
+    cfg.loss.free_nats = 1e6;
+    let model = Rssm::new(cfg, &Device::Cpu, 3).unwrap();
+    let loss = model.loss(&batch, &(), 0, &mut Noise::new(8)).unwrap();
+    let grads = loss.total.backward().unwrap();
+    for g in [PriorBase, PriorGate] {
+        let mass = grad_mass(&grads, &model.group_vars(g));
+        assert!(mass == 0.0, "free nats: {g:?} got gradient {mass}");
+    }
+    assert!(grad_mass(&grads, &model.group_vars(Decoder)) > 0.0);
 }
 
 #[test]

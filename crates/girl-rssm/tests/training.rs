@@ -10,12 +10,14 @@ use girl_trust::TrustRegionConfig;
 
 #[test]
 fn overfits_a_small_synthetic_dataset() {
-    let cfg = RssmConfig {
+    let mut cfg = RssmConfig {
         deter: 32,
         hidden: 32,
         embed: 32,
         ..tiny(ObsConfig::state(3))
     };
+    // the plain I-ELBO: with free nats the KL would only be pushed down to 1 nat
+    cfg.loss.free_nats = 0.0;
     let model = Rssm::new(cfg.clone(), &Device::Cpu, 0).unwrap();
     let batch = synthetic(&cfg, 8, 12, 1, None);
     let mut tr = Trainer::new(

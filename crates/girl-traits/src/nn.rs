@@ -202,8 +202,11 @@ impl Adam {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let m = ((&self.m[i] * p.beta1)? + (g * (1.0 - p.beta1))?)?;
-            let v = ((&self.v[i] * p.beta2)? + (g.sqr()? * (1.0 - p.beta2))?)?;
+            // detached: a gradient carries the op graph of the backward pass, and moments
+            // built from it would keep every past step's graph alive (memory grows per step)
+            let g = g.detach();
+            let m = ((&self.m[i] * p.beta1)? + (&g * (1.0 - p.beta1))?)?.detach();
+            let v = ((&self.v[i] * p.beta2)? + (g.sqr()? * (1.0 - p.beta2))?)?.detach();
             let update = ((&m / bc1)? / ((&v / bc2)?.sqrt()? + p.eps)?)?;
             let mut theta = var.as_tensor().clone();
             if p.weight_decay > 0.0 {
