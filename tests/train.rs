@@ -81,14 +81,11 @@ fn random_return(env: &str, episodes: u64) -> f64 {
 }
 
 /// The small GIRL-NoGround preset learns `native/reach` (dense reward `exp(−d/0.1)` per step,
-/// 150 steps): after 4 000 env steps (500 random, then one update of 16 × 32 every 4 steps)
-/// the greedy policy's mean return over 10 held-out episodes beats a random policy's by 20 %
-/// (the untrained greedy policy scores about a quarter of the random one).
-/// Measured: see docs/benchmarks.md ("Learning"). Not yet passing: the run reaches 29.7 against
-/// 27.6 for a random policy on these seeds (the untrained greedy policy: 5.7), so it is ignored
-/// until the agent learns faster; run it with `cargo test --test train -- --ignored`.
+/// 150 steps): after 4 000 env steps (500 random, then one update of 8 × 16 per env step) the
+/// greedy policy's mean return over 10 held-out episodes beats a random policy's by 40 %.
+/// Measured (docs/benchmarks.md, "Learning"): 56.0 against 27.6; the untrained greedy policy
+/// scores 5.7.
 #[test]
-#[ignore = "the agent does not yet beat 1.2 × random at this budget (29.7 vs 27.6)"]
 fn small_agent_learns_native_reach() {
     let dir = tmp("learn");
     let mut cfg = RunConfig::new(
@@ -102,6 +99,9 @@ fn small_agent_learns_native_reach() {
     .unwrap();
     cfg.steps = STEPS;
     cfg.prefill = 500;
+    cfg.batch = 8;
+    cfg.seq = 16;
+    cfg.env_steps_per_update = 1;
     cfg.eval_every = 0;
     cfg.checkpoint_every = 1_000_000;
     let mut t = Trainer::open(&dir, cfg).unwrap().quiet();
@@ -110,8 +110,8 @@ fn small_agent_learns_native_reach() {
     let random = random_return("native/reach", 30);
     eprintln!("native/reach: trained {trained:.2}, random {random:.2}");
     assert!(
-        trained > 1.2 * random,
-        "after {STEPS} steps the greedy return {trained:.2} does not beat 1.2 × random ({random:.2})"
+        trained > 1.4 * random,
+        "after {STEPS} steps the greedy return {trained:.2} does not beat 1.4 × random ({random:.2})"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
