@@ -76,6 +76,7 @@ struct SeedResult {
 }
 
 fn main() -> Result<()> {
+    girl_traits::alloc::retain_freed_memory();
     let a = Args::parse();
     let (env, tasks) = match a.suite.as_str() {
         "mt10" => {

@@ -10,6 +10,7 @@ use girl::trainer::{RunConfig, Trainer};
 use girl_envs::EnvOptions;
 
 fn main() -> Result<()> {
+    girl_traits::alloc::retain_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let env = args
         .first()

@@ -216,6 +216,24 @@ impl Agent {
         Ok(())
     }
 
+    /// Runs the grounder's own pretraining ([`Grounder::pretrain_on_episodes`]) on state
+    /// episodes, normalised first by the agent's state normaliser when it has one. Returns the
+    /// logged losses, `None` when the grounder has no pretraining.
+    pub fn pretrain_grounder(
+        &mut self,
+        mut episodes: Vec<Vec<Vec<f32>>>,
+        steps: usize,
+    ) -> Result<Option<Vec<f32>>> {
+        if let Some(norm) = &self.state_norm {
+            for s in episodes.iter_mut().flatten() {
+                norm.apply(s);
+            }
+        }
+        Ok(self
+            .grounder
+            .pretrain_on_episodes(&episodes, steps, &mut self.noise)?)
+    }
+
     /// Whether the agent wants a state normaliser fitted and has none yet.
     pub fn wants_state_norm(&self) -> bool {
         self.cfg.normalise_states && self.layout.state_dim > 0 && self.state_norm.is_none()

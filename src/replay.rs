@@ -253,6 +253,27 @@ impl Replay {
         (s, s2, n as u64)
     }
 
+    /// The stored state observations cut into episodes at their first steps, oldest first (the
+    /// oldest episode may begin mid-way once the ring has wrapped); empty without a state.
+    pub fn state_episodes(&self) -> Vec<Vec<Vec<f32>>> {
+        let d = self.layout.state_dim;
+        let mut episodes: Vec<Vec<Vec<f32>>> = Vec::new();
+        if d == 0 {
+            return episodes;
+        }
+        let cap = self.config.capacity as u64;
+        for g in self.total - self.len() as u64..self.total {
+            let slot = (g % cap) as usize;
+            if self.cols.first[slot] == 1 || episodes.is_empty() {
+                episodes.push(Vec::new());
+            }
+            if let Some(ep) = episodes.last_mut() {
+                ep.push(self.cols.states[slot * d..(slot + 1) * d].to_vec());
+            }
+        }
+        episodes
+    }
+
     /// Appends one step, overwriting the oldest when full. Shapes and finiteness are checked.
     pub fn push(&mut self, rec: &StepRecord<'_>) -> Result<()> {
         let l = self.layout;

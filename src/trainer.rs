@@ -63,6 +63,11 @@ pub struct RunConfig {
     pub log_every: u64,
     /// Longest DFM horizon L measured on held-out evaluation episodes.
     pub dfm_horizon: usize,
+    /// Gradient steps of the grounder's own pretraining on the prefill's states, run once
+    /// before the first update (the MSAE's 5·10⁴ in the paper; 0 skips it; grounders without a
+    /// pretraining ignore it).
+    #[serde(default)]
+    pub grounder_pretrain_steps: usize,
     /// The agent.
     pub agent: AgentConfig,
 }
@@ -96,6 +101,7 @@ impl RunConfig {
             checkpoint_every: if paper { 50_000 } else { 5_000 },
             log_every: 25,
             dfm_horizon: if paper { 1000 } else { 50 },
+            grounder_pretrain_steps: if paper { 50_000 } else { 500 },
             agent,
         })
     }
@@ -176,6 +182,9 @@ struct LoopState {
     action_noise: NoiseState,
     sample_noise: NoiseState,
     agent: AgentState,
+    /// Whether the grounder's pretraining has run.
+    #[serde(default)]
+    grounder_pretrained: bool,
 }
 
 /// A summary of a finished run.
@@ -310,6 +319,7 @@ impl Trainer {
             action_noise: Noise::new(cfg.seed ^ 0xac).state(),
             sample_noise: Noise::new(cfg.seed ^ 0x5a).state(),
             agent: agent.json_state(),
+            grounder_pretrained: false,
         };
         match store.latest::<LoopState>(&Device::Cpu)? {
             Some(ck) if resuming => {
@@ -386,6 +396,35 @@ impl Trainer {
     /// unless the run continues).
     pub fn agent_mut(&mut self) -> &mut Agent {
         &mut self.agent
+    }
+
+    /// The grounder's pretraining on the replays' state episodes (once, before the first
+    /// update); its first and last logged losses go to `metrics.jsonl` as a `pretrain` line.
+    fn pretrain_grounder(&mut self) -> Result<()> {
+        self.state.grounder_pretrained = true;
+        if self.cfg.grounder_pretrain_steps == 0 {
+            return Ok(());
+        }
+        let episodes: Vec<Vec<Vec<f32>>> = self
+            .replays
+            .iter()
+            .flat_map(Replay::state_episodes)
+            .collect();
+        let started = Instant::now();
+        if let Some(losses) = self
+            .agent
+            .pretrain_grounder(episodes, self.cfg.grounder_pretrain_steps)?
+        {
+            let mut m = Metrics::new();
+            m.insert("steps".into(), self.cfg.grounder_pretrain_steps as f64);
+            if let (Some(first), Some(last)) = (losses.first(), losses.last()) {
+                m.insert("loss_first".into(), f64::from(*first));
+                m.insert("loss_last".into(), f64::from(*last));
+            }
+            m.insert("pretrain_s".into(), started.elapsed().as_secs_f64());
+            self.log("pretrain", m)?;
+        }
+        Ok(())
     }
 
     fn log(&self, kind: &str, mut m: Metrics) -> Result<()> {
@@ -523,6 +562,10 @@ impl Trainer {
                 if self.agent.wants_state_norm() {
                     let replays: Vec<&Replay> = self.replays.iter().collect();
                     self.agent.set_state_norm(StateNorm::fit(&replays))?;
+                }
+                // (a run from before this flag existed has updates > 0 and is not pretrained)
+                if !self.state.grounder_pretrained && self.state.updates == 0 {
+                    self.pretrain_grounder()?;
                 }
                 let batch = self.sample()?;
                 let m = self.agent.update(&batch, self.state.env_step)?;

@@ -24,6 +24,7 @@ fn tiny(env: &str, preset: Preset, steps: u64) -> RunConfig {
     cfg.eval_episodes = 2;
     cfg.checkpoint_every = 1_000_000;
     cfg.dfm_horizon = 20;
+    cfg.grounder_pretrain_steps = 20;
     cfg
 }
 
@@ -61,6 +62,42 @@ fn resume_continues_exactly() {
     let _ = std::fs::remove_dir_all(&b);
 }
 
+#[test]
+fn msae_pretrains_on_the_prefill_before_the_first_update() {
+    let dir = tmp("pretrain");
+    let mut cfg = tiny("native/reacher", Preset::Girl, 320);
+    cfg.grounder_pretrain_steps = 200;
+    let mut t = Trainer::open(&dir, cfg).unwrap().quiet();
+    t.run().unwrap();
+    let log = std::fs::read_to_string(t.metrics_path()).unwrap();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let pos = |kind: &str| lines.iter().position(|l| l["kind"] == kind);
+    let pre = pos("pretrain").expect("a pretrain line in metrics.jsonl");
+    // exactly once, before the first train line
+    assert_eq!(lines.iter().filter(|l| l["kind"] == "pretrain").count(), 1);
+    if let Some(train) = pos("train") {
+        assert!(pre < train);
+    }
+    let m = &lines[pre]["metrics"];
+    assert_eq!(m["steps"], 200.0);
+    assert_eq!(
+        m["env_step"], 300.0,
+        "pretraining runs at the end of the prefill"
+    );
+    let (first, last) = (
+        m["loss_first"].as_f64().unwrap(),
+        m["loss_last"].as_f64().unwrap(),
+    );
+    assert!(
+        last < 0.8 * first,
+        "MSAE pretraining loss {first} -> {last}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The mean return of uniform random actions over `episodes` seeded episodes.
 fn random_return(env: &str, episodes: u64) -> f64 {
     let mut env = make(env, &EnvOptions::default()).unwrap();
@@ -83,8 +120,9 @@ fn random_return(env: &str, episodes: u64) -> f64 {
 /// The small GIRL-NoGround preset learns `native/reach` (dense reward `exp(−d/0.1)` per step,
 /// 150 steps): after 4 000 env steps (500 random, then one update of 8 × 16 per env step) the
 /// greedy policy's mean return over 10 held-out episodes beats a random policy's by 40 %.
-/// Measured (docs/benchmarks.md, "Learning"): 56.0 against 27.6; the untrained greedy policy
-/// scores 5.7.
+/// Measured (docs/benchmarks.md, "Learning"): 56.0 against 27.6 with the AVX2 GEMM kernels,
+/// 41.2 with the AVX-512 ones (the float rounding differs, so the run does); the untrained
+/// greedy policy scores 5.7.
 #[test]
 fn small_agent_learns_native_reach() {
     let dir = tmp("learn");

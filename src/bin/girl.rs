@@ -114,6 +114,7 @@ enum Obs {
 }
 
 fn main() -> Result<()> {
+    girl_traits::alloc::retain_freed_memory();
     let cli = Cli::parse();
     match cli.command {
         Command::Train(a) => {

@@ -31,6 +31,64 @@ fn time(reps: usize, mut f: impl FnMut()) -> f64 {
     t.elapsed().as_secs_f64() / reps as f64
 }
 
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
+/// One run of `scripts/bench_dinov2_torch.py`: `(model side, images/s, version info)` per side.
+fn torch_rates(py: &Path, batch: usize, sides: &[usize], reps: usize) -> Vec<(usize, f64, String)> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/bench_dinov2_torch.py");
+    let sizes = sides
+        .iter()
+        .map(|s| s.to_string())
+        .collect::<Vec<_>>()
+        .join(",");
+    let out = Command::new(py)
+        .arg(&script)
+        .args([
+            "--batch",
+            &batch.to_string(),
+            "--sizes",
+            &sizes,
+            "--reps",
+            &reps.to_string(),
+        ])
+        .output();
+    match out {
+        Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .filter_map(|line| serde_json::from_str::<serde_json::Value>(line).ok())
+            .map(|v| {
+                (
+                    v["size"].as_u64().unwrap_or(0) as usize,
+                    v["images_per_s"].as_f64().unwrap_or(f64::NAN),
+                    format!("torch {}, {} threads", v["torch"], v["threads"]),
+                )
+            })
+            .collect(),
+        Ok(o) => {
+            println!(
+                "pytorch: failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+                    .lines()
+                    .last()
+                    .unwrap_or("")
+            );
+            Vec::new()
+        }
+        Err(e) => {
+            println!("pytorch: could not run {}: {e}", py.display());
+            Vec::new()
+        }
+    }
+}
+
 fn torch_python() -> Option<PathBuf> {
     if std::env::var("GIRL_BENCH_NO_TORCH").is_ok() {
         return None;
@@ -48,6 +106,7 @@ fn torch_python() -> Option<PathBuf> {
 }
 
 fn main() -> anyhow::Result<()> {
+    girl_traits::alloc::retain_freed_memory();
     let batch = env_usize("GIRL_BENCH_BATCH", 50);
     let reps = env_usize("GIRL_BENCH_REPS", 3);
     let dev = Device::Cpu;
@@ -62,20 +121,61 @@ fn main() -> anyhow::Result<()> {
 
     let backbone = Dinov2Backbone::random(Dinov2Config::base(), &mut Noise::new(0), &dev)?;
     let pre = Preprocess::default();
-    let mut candle_rate = Vec::new();
     // 224×224 frames stay 224 (16×16 patches); 64×64 frames are resized to 70×70 (5×5).
-    for input in [224usize, 64] {
-        let frames = Noise::new(1).rand((batch, 3, input, input), DType::F32, &dev)?;
-        let x = pre.apply(&frames, 14)?;
-        let side = x.dim(2)?;
-        let s = time(reps, || {
-            backbone.cls(&x).expect("forward");
-        });
-        let sp = time(reps, || {
-            pre.apply(&frames, 14).expect("preprocess");
-        });
-        println!("candle  DINOv2-B/14 input {input}×{input} (model {side}×{side}): {:8.2} images/s ({s:.3} s/batch; preprocessing {:.4} s/batch)", batch as f64 / s, sp);
-        candle_rate.push((input, side, batch as f64 / s));
+    let inputs: Vec<usize> = match std::env::var("GIRL_BENCH_INPUTS") {
+        Ok(s) => s.split(',').filter_map(|x| x.trim().parse().ok()).collect(),
+        Err(_) => vec![224, 64],
+    };
+    // Rounds alternate candle and PyTorch so that both see the same machine load; the ratio
+    // reported is the median of the per-round ratios.
+    let rounds = env_usize("GIRL_BENCH_ROUNDS", 3);
+    let python = torch_python();
+    let mut rates: Vec<(usize, usize, Vec<f64>, Vec<f64>)> = Vec::new();
+    for round in 0..rounds {
+        for &input in &inputs {
+            let frames = Noise::new(1).rand((batch, 3, input, input), DType::F32, &dev)?;
+            let x = pre.apply(&frames, 14)?;
+            let side = x.dim(2)?;
+            let s = time(reps, || {
+                backbone.cls(&x).expect("forward");
+            });
+            let sp = time(reps, || {
+                pre.apply(&frames, 14).expect("preprocess");
+            });
+            println!("[round {round}] candle  DINOv2-B/14 input {input}×{input} (model {side}×{side}): {:8.2} images/s ({s:.3} s/batch; preprocessing {:.4} s/batch)", batch as f64 / s, sp);
+            match rates.iter_mut().find(|r| r.0 == input) {
+                Some(r) => r.2.push(batch as f64 / s),
+                None => rates.push((input, side, vec![batch as f64 / s], Vec::new())),
+            }
+        }
+        if let Some(py) = &python {
+            let sides: Vec<usize> = rates.iter().map(|r| r.1).collect();
+            for (side, rate, info) in torch_rates(py, batch, &sides, reps) {
+                println!("[round {round}] pytorch DINOv2-B/14 model {side}×{side}: {rate:8.2} images/s ({info})");
+                if let Some(r) = rates.iter_mut().find(|r| r.1 == side) {
+                    r.3.push(rate);
+                }
+            }
+        }
+    }
+    for (input, side, ours, theirs) in &rates {
+        let ratios: Vec<f64> = ours.iter().zip(theirs).map(|(a, b)| a / b).collect();
+        if ratios.is_empty() {
+            println!("summary {input}×{input} (model {side}×{side}): candle {:.2} images/s (median of {}); pytorch: not run", median(ours), ours.len());
+        } else {
+            println!(
+                "summary {input}×{input} (model {side}×{side}): candle {:.2}, pytorch {:.2} images/s (medians of {} rounds); candle/pytorch = {:.2} (median of the per-round ratios {:?}); load {}",
+                median(ours),
+                median(theirs),
+                ours.len(),
+                median(&ratios),
+                ratios.iter().map(|r| (r * 100.0).round() / 100.0).collect::<Vec<_>>(),
+                std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim()
+            );
+        }
+    }
+    if python.is_none() {
+        println!("pytorch: skipped (no Python with torch found; set GIRL_TORCH_PYTHON)");
     }
 
     // Student vs teacher at 64×64 (the teacher includes its preprocessing here).
@@ -97,51 +197,5 @@ fn main() -> anyhow::Result<()> {
         s_teacher / s_student
     );
 
-    match torch_python() {
-        None => println!("pytorch: skipped (no Python with torch found; set GIRL_TORCH_PYTHON)"),
-        Some(py) => {
-            let script =
-                Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/bench_dinov2_torch.py");
-            let sizes = candle_rate
-                .iter()
-                .map(|(_, side, _)| side.to_string())
-                .collect::<Vec<_>>()
-                .join(",");
-            let out = Command::new(&py)
-                .arg(&script)
-                .args([
-                    "--batch",
-                    &batch.to_string(),
-                    "--sizes",
-                    &sizes,
-                    "--reps",
-                    &reps.to_string(),
-                ])
-                .output();
-            match out {
-                Ok(o) if o.status.success() => {
-                    for line in String::from_utf8_lossy(&o.stdout).lines() {
-                        let v: serde_json::Value = serde_json::from_str(line)?;
-                        let side = v["size"].as_u64().unwrap_or(0) as usize;
-                        let rate = v["images_per_s"].as_f64().unwrap_or(f64::NAN);
-                        let ours = candle_rate
-                            .iter()
-                            .find(|(_, s, _)| *s == side)
-                            .map(|(_, _, r)| *r)
-                            .unwrap_or(f64::NAN);
-                        println!("pytorch DINOv2-B/14 model {side}×{side}: {rate:8.2} images/s (torch {}, {} threads); candle/pytorch = {:.2}", v["torch"], v["threads"], ours / rate);
-                    }
-                }
-                Ok(o) => println!(
-                    "pytorch: failed: {}",
-                    String::from_utf8_lossy(&o.stderr)
-                        .lines()
-                        .last()
-                        .unwrap_or("")
-                ),
-                Err(e) => println!("pytorch: could not run {}: {e}", py.display()),
-            }
-        }
-    }
     Ok(())
 }

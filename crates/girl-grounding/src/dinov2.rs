@@ -17,6 +17,7 @@ use candle_core::{DType, Device, Tensor, D};
 use girl_traits::Noise;
 use serde::{Deserialize, Serialize};
 
+use crate::dinov2_cpu::{cls_forward, LayerRef};
 use crate::io::Weights;
 use crate::resize::{resize, Resample};
 use crate::{GroundingError, Result};
@@ -463,10 +464,9 @@ impl Dinov2Backbone {
         Ok(out)
     }
 
-    /// The full output `last_hidden_state` after the final LayerNorm, `[N, 1 + patches, d]`,
-    /// for normalised pixels `[N, C, H, W]` (rows/columns past a multiple of the patch size are
-    /// dropped, as the strided convolution does).
-    pub fn forward(&self, pixels: &Tensor) -> Result<Tensor> {
+    /// The token embeddings `[N, 1 + patches, d]` (CLS first, positions added) that enter the
+    /// first layer.
+    fn tokens(&self, pixels: &Tensor) -> Result<Tensor> {
         let (n, c, h, w) = pixels.dims4().map_err(|_| {
             girl_traits::Error::shape("DINOv2 pixels", "[N, C, H, W]", pixels.dims())
         })?;
@@ -504,7 +504,15 @@ impl Dinov2Backbone {
         let x = dense(&x, &self.patch)?.reshape((n, gh * gw, d))?;
         let cls = self.cls.broadcast_as((n, 1, d))?;
         let x = Tensor::cat(&[cls, x], 1)?;
-        let mut x = x.broadcast_add(&self.positions(gh, gw)?.unsqueeze(0)?)?;
+        Ok(x.broadcast_add(&self.positions(gh, gw)?.unsqueeze(0)?)?)
+    }
+
+    /// The full output `last_hidden_state` after the final LayerNorm, `[N, 1 + patches, d]`,
+    /// for normalised pixels `[N, C, H, W]` (rows/columns past a multiple of the patch size are
+    /// dropped, as the strided convolution does). This is the candle path on any device; on the
+    /// CPU [`Dinov2Backbone::cls`] takes a faster inference-only path with the same result.
+    pub fn forward(&self, pixels: &Tensor) -> Result<Tensor> {
+        let mut x = self.tokens(pixels)?;
         for layer in &self.layers {
             x = self.layer(layer, &x)?;
         }
@@ -553,7 +561,38 @@ impl Dinov2Backbone {
 
     /// Φ(o): the CLS token of the normalised output (`pooler_output`), `[N, d_c]`, detached.
     pub fn cls(&self, pixels: &Tensor) -> Result<Tensor> {
-        Ok(self.forward(pixels)?.narrow(1, 0, 1)?.squeeze(1)?.detach())
+        if !self.device.is_cpu() {
+            return Ok(self.forward(pixels)?.narrow(1, 0, 1)?.squeeze(1)?.detach());
+        }
+        let layers: Vec<LayerRef<'_>> = self
+            .layers
+            .iter()
+            .map(|l| {
+                let (fc1, swiglu, fc2) = match &l.mlp {
+                    Mlp::Gelu { fc1, fc2 } => (fc1, false, fc2),
+                    Mlp::SwiGlu { w_in, w_out } => (w_in, true, w_out),
+                };
+                LayerRef {
+                    norm1: (&l.norm1.0, &l.norm1.1),
+                    qkv: (&l.qkv.0, &l.qkv.1),
+                    out: (&l.out.0, &l.out.1),
+                    ls1: &l.ls1,
+                    norm2: (&l.norm2.0, &l.norm2.1),
+                    fc1: (&fc1.0, &fc1.1),
+                    swiglu,
+                    fc2: (&fc2.0, &fc2.1),
+                    ls2: &l.ls2,
+                }
+            })
+            .collect();
+        cls_forward(
+            &self.tokens(pixels)?.detach(),
+            &layers,
+            (&self.norm.0, &self.norm.1),
+            self.cfg.num_attention_heads,
+            self.cfg.mlp_hidden(),
+            self.cfg.layer_norm_eps as f32,
+        )
     }
 }
 
@@ -673,6 +712,40 @@ mod tests {
         assert!(b
             .forward(&Tensor::zeros((1, 2, 28, 28), DType::F32, &Device::Cpu).unwrap())
             .is_err());
+    }
+
+    #[test]
+    fn cpu_inference_path_matches_the_candle_path() {
+        for swiglu in [false, true] {
+            let cfg = Dinov2Config {
+                use_swiglu_ffn: swiglu,
+                layerscale_value: 0.7,
+                ..tiny()
+            };
+            let b = Dinov2Backbone::random(cfg, &mut Noise::new(3), &Device::Cpu).unwrap();
+            for (n, h, w) in [(3, 28, 28), (2, 30, 43), (1, 14, 14), (2, 126, 130)] {
+                let x = Noise::new(4)
+                    .randn((n, 3, h, w), DType::F32, &Device::Cpu)
+                    .unwrap();
+                let want: Vec<f32> = b
+                    .forward(&x)
+                    .unwrap()
+                    .narrow(1, 0, 1)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
+                let got: Vec<f32> = b.cls(&x).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+                assert_eq!(got.len(), n * 16);
+                let err = got
+                    .iter()
+                    .zip(&want)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0f32, f32::max);
+                assert!(err < 1e-4, "swiglu {swiglu}, {n}×{h}×{w}: max error {err}");
+            }
+        }
     }
 
     #[test]

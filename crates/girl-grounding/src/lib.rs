@@ -28,6 +28,7 @@
 pub mod config;
 pub mod constant;
 pub mod dinov2;
+mod dinov2_cpu;
 pub mod dinov2_grounder;
 pub mod distill;
 mod error;

@@ -516,6 +516,24 @@ impl MsaeGrounder {
 }
 
 impl Grounder for MsaeGrounder {
+    fn pretrain_on_episodes(
+        &mut self,
+        episodes: &[Vec<Vec<f32>>],
+        steps: usize,
+        noise: &mut Noise,
+    ) -> girl_traits::Result<Option<Vec<f32>>> {
+        if steps == 0 || episodes.iter().all(Vec::is_empty) {
+            return Ok(None);
+        }
+        let data = WindowDataset::from_episodes(episodes, self.cfg.window, self.pos.device())?;
+        let cfg = PretrainConfig {
+            steps,
+            log_every: (steps / 20).max(1),
+            ..PretrainConfig::default()
+        };
+        Ok(Some(self.pretrain(&data, &cfg, noise)?.losses))
+    }
+
     fn dim(&self) -> usize {
         self.cfg.d_g
     }

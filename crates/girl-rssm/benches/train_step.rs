@@ -141,6 +141,7 @@ fn torch_ms(python: &PathBuf, obs: &str, steps: usize) -> Option<(f64, String)> 
 }
 
 fn main() {
+    girl_traits::alloc::retain_freed_memory();
     let filter: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| !a.starts_with("--"))
@@ -178,6 +179,50 @@ fn main() {
             })
             .collect();
         let ms = median(times.clone());
+        // where one step's time goes: the loss's forward pass, backward, clipping + Adam
+        let (mut fwd, mut bwd, mut opt) = (Vec::new(), Vec::new(), Vec::new());
+        let vars = trainer.trainable().to_vec();
+        let mut adam =
+            <candle_nn::AdamW as candle_nn::Optimizer>::new(vars.clone(), Default::default())
+                .unwrap();
+        for _ in 0..steps.min(2) {
+            let t0 = Instant::now();
+            let loss = model.loss(&data, &(), 0, &mut noise).unwrap();
+            let t1 = Instant::now();
+            let mut grads = loss.total.backward().unwrap();
+            let t2 = Instant::now();
+            girl_traits::nn::clip_grad_norm(&mut grads, &vars, 100.0).unwrap();
+            candle_nn::Optimizer::step(&mut adam, &grads).unwrap();
+            let t3 = Instant::now();
+            fwd.push((t1 - t0).as_secs_f64() * 1e3);
+            bwd.push((t2 - t1).as_secs_f64() * 1e3);
+            opt.push((t3 - t2).as_secs_f64() * 1e3);
+        }
+        // the recurrent part alone: the posterior roll, forward and backward of Σh + Σz
+        let (b, t) = (data.actions.dim(0).unwrap(), data.actions.dim(1).unwrap());
+        let (mut rf, mut rb) = (f64::INFINITY, f64::INFINITY);
+        for _ in 0..steps.min(2) {
+            let t0 = Instant::now();
+            let post = model
+                .observe(&data.obs, &data.actions, &data.is_first, &mut noise)
+                .unwrap();
+            let total = (post.h.sum_all().unwrap() + post.z.sum_all().unwrap()).unwrap();
+            let t1 = Instant::now();
+            let _ = total.backward().unwrap();
+            let t2 = Instant::now();
+            rf = rf.min((t1 - t0).as_secs_f64() * 1e3);
+            rb = rb.min((t2 - t1).as_secs_f64() * 1e3);
+        }
+        println!(
+            "[{name}] candle: encoder + posterior roll alone ({b}×{t}): forward {rf:.1} ms, backward {rb:.1} ms"
+        );
+        println!(
+            "[{name}] candle phases (ms, min of {}): forward {:.1}, backward {:.1}, clip + Adam {:.1}",
+            fwd.len(),
+            fwd.iter().cloned().fold(f64::INFINITY, f64::min),
+            bwd.iter().cloned().fold(f64::INFINITY, f64::min),
+            opt.iter().cloned().fold(f64::INFINITY, f64::min),
+        );
         let fl = flops::train_step_flops(&cfg, B, T);
         let gflops = fl / (ms / 1e3) / 1e9;
         println!(

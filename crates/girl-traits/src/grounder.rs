@@ -86,6 +86,19 @@ pub trait Grounder {
     fn aux_loss(&self, _obs: &ObsBatch, _noise: &mut crate::Noise) -> Result<Option<Tensor>> {
         Ok(None)
     }
+    /// The grounder's own pretraining, run once by the trainer before the first update on the
+    /// states of the prefill's episodes (`episodes[e][t]` is the state vector at step t of
+    /// episode e, normalised as the agent feeds them): the MSAE's masked-reconstruction
+    /// pretraining on random-policy data. Returns the logged losses (oldest first), or `None`
+    /// (the default) when the grounder has nothing to pretrain.
+    fn pretrain_on_episodes(
+        &mut self,
+        _episodes: &[Vec<Vec<f32>>],
+        _steps: usize,
+        _noise: &mut crate::Noise,
+    ) -> Result<Option<Vec<f32>>> {
+        Ok(None)
+    }
     /// Called after each update with the env step count and the value of [`Grounder::aux_loss`]
     /// (a distilling grounder decides here when to retire its teacher).
     fn after_update(&mut self, _env_step: u64, _aux_loss: Option<f64>) -> Result<()> {

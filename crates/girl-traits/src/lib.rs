@@ -8,6 +8,7 @@
 //! Each trait has a trivial implementation ([`ZeroGrounder`], [`StandardNormalPrior`], `()` as a
 //! trust region, [`MeanReturn`], [`LineEnv`]) and a conformance check in [`testing`].
 
+pub mod alloc;
 mod drift;
 mod env;
 mod error;

@@ -1,0 +1,409 @@
+//! The frozen backbone's forward pass on the CPU, written for inference only.
+//!
+//! Φ never takes a gradient, so the CPU path skips candle's op-by-op tensors: every layer runs
+//! on a handful of buffers allocated once per call, each dense layer is one GEMM (the `gemm`
+//! crate that candle's CPU matmul uses), and LayerNorm, softmax, GELU and the layer-scaled
+//! residuals (with the biases folded in) are single passes over those buffers. Attention runs per image in parallel, all heads of an image
+//! on one thread. The last layer computes keys and values for every token but the rest of the
+//! layer (attention output, MLP) only for the CLS token, the one output Φ(o) uses.
+//!
+//! The result matches [`Dinov2Backbone::forward`](crate::Dinov2Backbone::forward) (the candle
+//! path, kept for other devices and as the reference) to float rounding; a unit test checks it.
+
+use candle_core::{Storage, Tensor};
+use rayon::prelude::*;
+
+use crate::{GroundingError, Result};
+
+/// The weights of one layer as contiguous CPU tensors (`[in, out]` matrices).
+pub(crate) struct LayerRef<'a> {
+    pub norm1: (&'a Tensor, &'a Tensor),
+    pub qkv: (&'a Tensor, &'a Tensor),
+    pub out: (&'a Tensor, &'a Tensor),
+    pub ls1: &'a Tensor,
+    pub norm2: (&'a Tensor, &'a Tensor),
+    /// `fc1` (or SwiGLU's fused `w_in` of width `2m`), and whether it is SwiGLU.
+    pub fc1: (&'a Tensor, &'a Tensor),
+    pub swiglu: bool,
+    pub fc2: (&'a Tensor, &'a Tensor),
+    pub ls2: &'a Tensor,
+}
+
+/// Runs `f` on the `f32` values of a CPU tensor (made contiguous first when it is not).
+fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
+    let t = t.contiguous()?;
+    let (guard, layout) = t.storage_and_layout();
+    let Storage::Cpu(cpu) = &*guard else {
+        return Err(GroundingError::invalid(
+            "DINOv2 CPU path",
+            "a weight is not on the CPU",
+        ));
+    };
+    let all = cpu.as_slice::<f32>()?;
+    let start = layout.start_offset();
+    Ok(f(&all[start..start + layout.shape().elem_count()]))
+}
+
+/// A row-major matrix view: element `(i, j)` at `data[i · row_stride + j · col_stride]`.
+#[derive(Clone, Copy)]
+struct View<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
+}
+
+impl<'a> View<'a> {
+    /// A contiguous `rows × cols` matrix.
+    fn dense(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Self::strided(data, rows, cols, cols)
+    }
+
+    /// `rows × cols` with rows `row_stride` apart.
+    fn strided(data: &'a [f32], rows: usize, cols: usize, row_stride: usize) -> Self {
+        Self {
+            data,
+            rows,
+            cols,
+            row_stride,
+            col_stride: 1,
+        }
+    }
+
+    /// The transpose (no copy).
+    fn t(self) -> Self {
+        Self {
+            rows: self.cols,
+            cols: self.rows,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+            ..self
+        }
+    }
+
+    /// Whether every element lies inside `data`.
+    fn in_bounds(&self) -> bool {
+        self.rows == 0
+            || self.cols == 0
+            || (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride
+                < self.data.len()
+    }
+}
+
+/// `dst [m, n] (row stride dst_rs) = [dst +] scale · lhs · rhs`.
+fn gemm(
+    dst: &mut [f32],
+    dst_rs: usize,
+    lhs: View<'_>,
+    rhs: View<'_>,
+    accumulate: bool,
+    scale: f32,
+    parallel: bool,
+) {
+    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
+    assert!(
+        rhs.rows == k
+            && lhs.in_bounds()
+            && rhs.in_bounds()
+            && (m == 0 || n == 0 || (m - 1) * dst_rs + n <= dst.len()),
+        "gemm operands out of bounds"
+    );
+    if m == 0 || n == 0 {
+        return;
+    }
+    let par = if parallel {
+        gemm::Parallelism::Rayon(rayon::current_num_threads())
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the assertion above keeps every element the kernel reads or writes inside the
+    // three slices; `dst` is borrowed mutably, so it aliases neither operand.
+    #[allow(unsafe_code)]
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            dst_rs as isize,
+            accumulate,
+            lhs.data.as_ptr(),
+            lhs.col_stride as isize,
+            lhs.row_stride as isize,
+            rhs.data.as_ptr(),
+            rhs.col_stride as isize,
+            rhs.row_stride as isize,
+            1.0,
+            scale,
+            false,
+            false,
+            false,
+            par,
+        )
+    }
+}
+
+/// `out [m, n] = x [m, k] · w [k, n]` (the bias is added by the pass that follows).
+fn matmul(x: &[f32], m: usize, k: usize, w: &Tensor, out: &mut [f32]) -> Result<()> {
+    let n = w.dims().last().copied().unwrap_or(0);
+    with_f32(w, |w| {
+        gemm(
+            out,
+            n,
+            View::dense(&x[..m * k], m, k),
+            View::dense(w, k, n),
+            false,
+            1.0,
+            true,
+        )
+    })
+}
+
+/// `out [m, n] = x [m, k] · w [k, n] + b [n]`.
+fn dense(x: &[f32], m: usize, k: usize, wb: (&Tensor, &Tensor), out: &mut [f32]) -> Result<()> {
+    let n = wb.1.elem_count();
+    with_f32(wb.1, |b| {
+        out[..m * n]
+            .par_chunks_exact_mut(n)
+            .for_each(|row| row.copy_from_slice(b));
+    })?;
+    with_f32(wb.0, |w| {
+        gemm(
+            out,
+            n,
+            View::dense(&x[..m * k], m, k),
+            View::dense(w, k, n),
+            true,
+            1.0,
+            true,
+        )
+    })
+}
+
+/// A sum in 16 interleaved partial sums (vectorises; the order differs from a plain fold only
+/// by rounding).
+fn sum(values: impl Iterator<Item = f32>) -> f32 {
+    let mut acc = [0f32; 16];
+    for (i, v) in values.enumerate() {
+        acc[i % 16] += v;
+    }
+    acc.iter().sum()
+}
+
+/// Row-wise LayerNorm of `x [rows, d]` into `out`.
+fn layer_norm(
+    x: &[f32],
+    d: usize,
+    gb: (&Tensor, &Tensor),
+    eps: f32,
+    out: &mut [f32],
+) -> Result<()> {
+    with_f32(gb.0, |g| {
+        with_f32(gb.1, |b| {
+            out.par_chunks_exact_mut(d)
+                .zip(x.par_chunks_exact(d))
+                .for_each(|(o, r)| {
+                    let mean = sum(r.iter().copied()) / d as f32;
+                    let var = sum(r.iter().map(|v| (v - mean) * (v - mean))) / d as f32;
+                    let inv = 1.0 / (var + eps).sqrt();
+                    for j in 0..d {
+                        o[j] = (r[j] - mean) * inv * g[j] + b[j];
+                    }
+                })
+        })
+    })?
+}
+
+/// `erf` as a rational function on [−4, 4] (Eigen's float `erf`, a few ulp; |erf| rounds to 1
+/// beyond 4). No `exp` and no branches, so GELU's loop vectorises.
+#[inline]
+fn erf(x: f32) -> f32 {
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let mut p = x2 * -2.726_142_3e-10 + 2.770_681_4e-8;
+    p = x2 * p - 2.101_024e-6;
+    p = x2 * p - 5.692_506_4e-5;
+    p = x2 * p - 7.349_906_3e-4;
+    p = x2 * p - 2.954_6e-3;
+    p = x2 * p - 1.609_603_3e-2;
+    p *= x;
+    let mut q = x2 * -1.456_607_2e-5 - 2.133_740_6e-4;
+    q = x2 * q - 1.682_827e-3;
+    q = x2 * q - 7.373_329_2e-3;
+    q = x2 * q - 1.426_474e-2;
+    p / q
+}
+
+/// Exact (erf) GELU of `x + b` in place (`b` has one entry per column of the `[rows, n]` `x`).
+fn gelu_bias(x: &mut [f32], b: &Tensor) -> Result<()> {
+    with_f32(b, |b| {
+        let n = b.len();
+        x.par_chunks_exact_mut(n).for_each(|row| {
+            for (v, bj) in row.iter_mut().zip(b) {
+                let u = *v + bj;
+                *v = 0.5 * u * (1.0 + erf(u * std::f32::consts::FRAC_1_SQRT_2));
+            }
+        })
+    })
+}
+
+/// `x += ls ⊙ (a + b)` row by row (`ls` and `b` have one entry per column).
+fn residual(x: &mut [f32], a: &[f32], b: &Tensor, ls: &Tensor) -> Result<()> {
+    with_f32(ls, |ls| {
+        with_f32(b, |b| {
+            let d = ls.len();
+            x.par_chunks_exact_mut(d)
+                .zip(a.par_chunks_exact(d))
+                .for_each(|(xr, ar)| {
+                    for j in 0..d {
+                        xr[j] += ls[j] * (ar[j] + b[j]);
+                    }
+                })
+        })
+    })?
+}
+
+/// Softmax of each row of `s [rows, t]` in place.
+fn softmax_rows(s: &mut [f32], t: usize) {
+    for row in s.chunks_exact_mut(t) {
+        let max = row.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+        let mut sum = 0.0;
+        for v in row.iter_mut() {
+            *v = (*v - max).exp();
+            sum += *v;
+        }
+        let inv = 1.0 / sum;
+        row.iter_mut().for_each(|v| *v *= inv);
+    }
+}
+
+/// Multi-head attention for `n` images of `t` tokens: `qkv [n·t, 3d]` (q | k | v, heads
+/// contiguous within each), output `[n·q_rows, d]`; `q_rows` is `t`, or 1 for the CLS query only.
+fn attention(
+    qkv: &[f32],
+    n: usize,
+    t: usize,
+    d: usize,
+    heads: usize,
+    q_rows: usize,
+    out: &mut [f32],
+) {
+    let dh = d / heads;
+    let scale = (dh as f32).powf(-0.5);
+    out[..n * q_rows * d]
+        .par_chunks_exact_mut(q_rows * d)
+        .enumerate()
+        .for_each(|(img, o)| {
+            let base = img * t * 3 * d;
+            let mut s = vec![0f32; q_rows * t];
+            for h in 0..heads {
+                let view = |off: usize, rows: usize| {
+                    View::strided(&qkv[base + off + h * dh..], rows, dh, 3 * d)
+                };
+                let (q, k, v) = (view(0, q_rows), view(d, t), view(2 * d, t));
+                gemm(&mut s, t, q, k.t(), false, scale, false);
+                softmax_rows(&mut s, t);
+                gemm(
+                    &mut o[h * dh..],
+                    d,
+                    View::dense(&s, q_rows, t),
+                    v,
+                    false,
+                    1.0,
+                    false,
+                );
+            }
+        });
+}
+
+/// Runs the layers on `tokens` (`[n, t, d]`, embeddings with CLS and positions) and returns
+/// the CLS token after the final LayerNorm, `[n, d]`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn cls_forward(
+    tokens: &Tensor,
+    layers: &[LayerRef<'_>],
+    norm: (&Tensor, &Tensor),
+    heads: usize,
+    mlp_hidden: usize,
+    eps: f32,
+) -> Result<Tensor> {
+    let (n, t, d) = tokens.dims3()?;
+    let rows = n * t;
+    let mut x = with_f32(tokens, |s| s.to_vec())?;
+    let m = mlp_hidden;
+    let fc1_width = layers.first().map_or(m, |l| l.fc1.1.elem_count());
+    let mut h = vec![0f32; rows * d];
+    let mut qkv = vec![0f32; rows * 3 * d];
+    let mut att = vec![0f32; rows * d];
+    let mut proj = vec![0f32; rows * d];
+    let mut f = vec![0f32; rows * fc1_width];
+    for (i, l) in layers.iter().enumerate() {
+        let last = i + 1 == layers.len();
+        layer_norm(&x, d, l.norm1, eps, &mut h)?;
+        dense(&h, rows, d, l.qkv, &mut qkv)?;
+        let q_rows = if last { 1 } else { t };
+        attention(&qkv, n, t, d, heads, q_rows, &mut att);
+        if last {
+            // only the CLS rows go on: keep them, compacted
+            x = x
+                .chunks_exact(t * d)
+                .flat_map(|img| img[..d].to_vec())
+                .collect();
+        }
+        let r = n * q_rows;
+        matmul(&att, r, d, l.out.0, &mut proj)?;
+        residual(&mut x, &proj[..r * d], l.out.1, l.ls1)?;
+        layer_norm(&x, d, l.norm2, eps, &mut h[..r * d])?;
+        if l.swiglu {
+            dense(&h, r, d, l.fc1, &mut f)?;
+            // SiLU(gate) ⊙ up, written into the first half of each row's buffer
+            let w = l.fc1.1.elem_count();
+            let half = w / 2;
+            for row in f[..r * w].chunks_exact_mut(w) {
+                for j in 0..half {
+                    let g = row[j];
+                    row[j] = g / (1.0 + (-g).exp()) * row[half + j];
+                }
+            }
+            let packed: Vec<f32> = f[..r * w]
+                .chunks_exact(w)
+                .flat_map(|row| row[..half].to_vec())
+                .collect();
+            matmul(&packed, r, half, l.fc2.0, &mut proj)?;
+        } else {
+            matmul(&h, r, d, l.fc1.0, &mut f)?;
+            gelu_bias(&mut f[..r * m], l.fc1.1)?;
+            matmul(&f, r, m, l.fc2.0, &mut proj)?;
+        }
+        residual(&mut x, &proj[..r * d], l.fc2.1, l.ls2)?;
+    }
+    if layers.is_empty() {
+        x = x
+            .chunks_exact(t * d)
+            .flat_map(|img| img[..d].to_vec())
+            .collect();
+    }
+    let mut y = vec![0f32; n * d];
+    layer_norm(&x, d, norm, eps, &mut y)?;
+    Ok(Tensor::from_vec(y, (n, d), tokens.device())?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::erf;
+
+    #[test]
+    fn erf_is_accurate() {
+        for i in -600..=600 {
+            let x = i as f32 / 100.0;
+            let want = libm::erf(x as f64) as f32;
+            assert!(
+                (erf(x) - want).abs() < 3e-7,
+                "erf({x}) = {} vs {want}",
+                erf(x)
+            );
+        }
+    }
+}
