@@ -147,17 +147,22 @@ fn gemm(
 
 /// `out [m, n] = x [m, k] · w [k, n]` (the bias is added by the pass that follows).
 fn matmul(x: &[f32], m: usize, k: usize, w: &Tensor, out: &mut [f32]) -> Result<()> {
+    product(x, m, k, w, out, false)
+}
+
+/// `out [m, n] (+)= x [m, k] · w [k, n]`.
+fn product(
+    x: &[f32],
+    m: usize,
+    k: usize,
+    w: &Tensor,
+    out: &mut [f32],
+    accumulate: bool,
+) -> Result<()> {
     let n = w.dims().last().copied().unwrap_or(0);
     with_f32(w, |w| {
-        gemm(
-            out,
-            n,
-            View::dense(&x[..m * k], m, k),
-            View::dense(w, k, n),
-            false,
-            1.0,
-            true,
-        )
+        let (lhs, rhs) = (View::dense(&x[..m * k], m, k), View::dense(w, k, n));
+        gemm(out, n, lhs, rhs, accumulate, 1.0, true)
     })
 }
 
@@ -169,17 +174,7 @@ fn dense(x: &[f32], m: usize, k: usize, wb: (&Tensor, &Tensor), out: &mut [f32])
             .par_chunks_exact_mut(n)
             .for_each(|row| row.copy_from_slice(b));
     })?;
-    with_f32(wb.0, |w| {
-        gemm(
-            out,
-            n,
-            View::dense(&x[..m * k], m, k),
-            View::dense(w, k, n),
-            true,
-            1.0,
-            true,
-        )
-    })
+    product(x, m, k, wb.0, out, true)
 }
 
 /// A sum in 16 interleaved partial sums (vectorises; the order differs from a plain fold only
