@@ -434,13 +434,7 @@ struct Learner {
 impl Learner {
     fn new(model: &TdMpc, grounder: &dyn Grounder, sample: Noise, mask: Noise) -> Result<Self> {
         let mut named = model.named_vars();
-        named.extend(
-            grounder
-                .vars()
-                .into_iter()
-                .enumerate()
-                .map(|(i, v)| (format!("grounder.{i}"), v)),
-        );
+        named.extend(grounder.indexed_vars("grounder."));
         let vars = named.iter().map(|(_, v)| v.clone()).collect();
         Ok(Self {
             opt: Adam::new(named, AdamParams::with_lr(LR))?,

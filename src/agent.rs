@@ -151,13 +151,7 @@ impl Agent {
             .iter()
             .map(|(k, v)| (format!("wm.{k}"), v.clone()))
             .collect();
-        named.extend(
-            grounder
-                .vars()
-                .into_iter()
-                .enumerate()
-                .map(|(i, v)| (format!("grounder.{i}"), v)),
-        );
+        named.extend(grounder.indexed_vars("grounder."));
         let wm_opt = Adam::new(named, AdamParams::with_lr(cfg.wm_lr))?;
         Ok(Self {
             wm,
@@ -475,10 +469,9 @@ impl Agent {
             .collect();
         out.extend(
             self.grounder
-                .vars()
+                .indexed_vars("grounder.")
                 .into_iter()
-                .enumerate()
-                .map(|(i, v)| (format!("grounder.{i}"), v.as_tensor().clone())),
+                .map(|(k, v)| (k, v.as_tensor().clone())),
         );
         out.extend(self.wm_opt.state("opt.wm.")?);
         out.extend(self.ac.state()?);
@@ -497,8 +490,8 @@ impl Agent {
         for (k, v) in &wm {
             v.set(&get(&format!("wm.{k}"), v)?)?;
         }
-        for (i, v) in self.grounder.vars().iter().enumerate() {
-            v.set(&get(&format!("grounder.{i}"), v)?)?;
+        for (k, v) in self.grounder.indexed_vars("grounder.") {
+            v.set(&get(&k, &v)?)?;
         }
         self.wm_opt.load_state("opt.wm.", t)?;
         self.ac.load_state(t)?;

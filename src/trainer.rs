@@ -182,9 +182,6 @@ struct LoopState {
     action_noise: NoiseState,
     sample_noise: NoiseState,
     agent: AgentState,
-    /// Whether the grounder's pretraining has run.
-    #[serde(default)]
-    grounder_pretrained: bool,
 }
 
 /// A summary of a finished run.
@@ -319,7 +316,6 @@ impl Trainer {
             action_noise: Noise::new(cfg.seed ^ 0xac).state(),
             sample_noise: Noise::new(cfg.seed ^ 0x5a).state(),
             agent: agent.json_state(),
-            grounder_pretrained: false,
         };
         match store.latest::<LoopState>(&Device::Cpu)? {
             Some(ck) if resuming => {
@@ -401,7 +397,6 @@ impl Trainer {
     /// The grounder's pretraining on the replays' state episodes (once, before the first
     /// update); its first and last logged losses go to `metrics.jsonl` as a `pretrain` line.
     fn pretrain_grounder(&mut self) -> Result<()> {
-        self.state.grounder_pretrained = true;
         if self.cfg.grounder_pretrain_steps == 0 {
             return Ok(());
         }
@@ -563,8 +558,9 @@ impl Trainer {
                     let replays: Vec<&Replay> = self.replays.iter().collect();
                     self.agent.set_state_norm(StateNorm::fit(&replays))?;
                 }
-                // (a run from before this flag existed has updates > 0 and is not pretrained)
-                if !self.state.grounder_pretrained && self.state.updates == 0 {
+                // pretraining belongs to the run's first update; a run resumed after it has
+                // updated does not repeat it
+                if self.state.updates == 0 {
                     self.pretrain_grounder()?;
                 }
                 let batch = self.sample()?;

@@ -75,6 +75,15 @@ pub trait Grounder {
     /// The variables the world-model optimiser trains (e.g. `W_proj` and the LayerNorm);
     /// a frozen backbone's weights are never among them.
     fn vars(&self) -> Vec<Var>;
+    /// [`Grounder::vars`] named by position, `{prefix}0`, `{prefix}1`, ...: the names under
+    /// which agents store them in checkpoints and optimiser state.
+    fn indexed_vars(&self, prefix: &str) -> Vec<(String, Var)> {
+        self.vars()
+            .into_iter()
+            .enumerate()
+            .map(|(i, v)| (format!("{prefix}{i}"), v))
+            .collect()
+    }
     /// Whether the part that reads observations never trains, so that its features can be
     /// computed once per observation and cached.
     fn is_frozen(&self) -> bool {
