@@ -853,6 +853,7 @@ fn first_rows(obs: &ObsBatch, n: usize) -> Result<ObsBatch> {
         state: head(&obs.state)?,
         window: head(&obs.window)?,
         window_mask: head(&obs.window_mask)?,
+        features: head(&obs.features)?,
     })
 }
 

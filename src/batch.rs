@@ -82,7 +82,8 @@ pub fn state_windows(
 }
 
 /// The grounder's input for a replay batch, flattened to `N = B·T` positions (with the state
-/// windows a window grounder reads).
+/// windows a window grounder reads, and the cached features of a frozen backbone when the
+/// replay stores them).
 pub fn grounder_batch(
     grounder: &dyn Grounder,
     b: &Batch,
@@ -110,6 +111,13 @@ pub fn grounder_batch(
         let (w, m) = state_windows(b, layout, window, device)?;
         batch.window = Some(w);
         batch.window_mask = Some(m);
+    }
+    if layout.feature_dim > 0 && grounder.feature_dim() == Some(layout.feature_dim) {
+        batch.features = Some(Tensor::from_vec(
+            b.features.clone(),
+            (n, layout.feature_dim),
+            device,
+        )?);
     }
     if matches!(grounder.input(), GrounderInput::Pixels) && batch.pixels.is_none() {
         return Err(TraitsError::invalid(

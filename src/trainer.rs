@@ -9,11 +9,11 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use candle_core::{DType, Device};
+use candle_core::{DType, Device, Tensor};
 use girl_envs::EnvOptions;
 use girl_rssm::Rssm;
 use girl_traits::{
-    Env, Error as TraitsError, Metrics, Noise, NoiseState, Observation, TrustRegion,
+    Env, Error as TraitsError, Metrics, Noise, NoiseState, ObsBatch, Observation, TrustRegion,
 };
 use girl_trust::PerTask;
 use serde::{Deserialize, Serialize};
@@ -224,7 +224,9 @@ fn layout_of(env: &dyn Env) -> StepLayout {
     }
 }
 
-fn build_agent(cfg: &RunConfig, layout: StepLayout, tasks: usize) -> Result<Agent> {
+/// The agent of a run. The replay layout's `feature_dim` is set here: a grounder with a frozen
+/// backbone ([`Grounder::feature_dim`]) gets its features cached once per stored step.
+fn build_agent(cfg: &RunConfig, mut layout: StepLayout, tasks: usize) -> Result<Agent> {
     let dev = Device::Cpu;
     let a = &cfg.agent;
     let wm = Rssm::new(a.rssm.clone(), &dev, cfg.seed)?;
@@ -232,6 +234,7 @@ fn build_agent(cfg: &RunConfig, layout: StepLayout, tasks: usize) -> Result<Agen
         .grounder
         .build(&dev)
         .map_err(|e| TraitsError::external("grounder", e))?;
+    layout.feature_dim = grounder.feature_dim().unwrap_or(0);
     let trust = PerTask::replicate(a.trust.build()?, tasks)?;
     let ac = ActorCritic::new(
         a.actor_critic.clone(),
@@ -292,6 +295,7 @@ impl Trainer {
         }
         let tasks = envs.len();
         let mut agent = build_agent(&cfg, layout, tasks)?;
+        let layout = *agent.layout();
         let per_task =
             girl_traits::Error::invalid("replay", "capacity smaller than the number of tasks");
         let rcfg = crate::replay::ReplayConfig {
@@ -386,6 +390,11 @@ impl Trainer {
     /// The agent.
     pub fn agent(&self) -> &Agent {
         &self.agent
+    }
+
+    /// Task `task`'s replay.
+    pub fn replay(&self, task: usize) -> Option<&Replay> {
+        self.replays.get(task)
     }
 
     /// The agent, mutably (to act with it outside the loop; changes are not checkpointed
@@ -518,7 +527,54 @@ impl Trainer {
         first: bool,
         terminal: bool,
     ) -> Result<()> {
-        self.replays[task].push(&record(task, obs, action, reward, first, terminal))
+        let features = self.features_of(obs)?;
+        self.replays[task].push(&record(
+            task,
+            obs,
+            features.as_deref(),
+            action,
+            reward,
+            first,
+            terminal,
+        ))
+    }
+
+    /// The grounder's cacheable features of one observation when the replay stores them:
+    /// zeros once the grounder no longer reads them (a retired teacher).
+    fn features_of(&self, obs: &Observation) -> Result<Option<Vec<f32>>> {
+        let layout = self.agent.layout();
+        if layout.feature_dim == 0 {
+            return Ok(None);
+        }
+        let g = self.agent.grounder();
+        if g.feature_dim() != Some(layout.feature_dim) {
+            return Ok(Some(vec![0.0; layout.feature_dim]));
+        }
+        let o = crate::batch::single(obs, layout, &Device::Cpu)?;
+        let flat = |t: Option<Tensor>| -> Result<Option<Tensor>> {
+            Ok(match t {
+                Some(t) => {
+                    let dims = t.dims()[1..].to_vec();
+                    Some(t.reshape(dims)?)
+                }
+                None => None,
+            })
+        };
+        let batch = ObsBatch {
+            pixels: flat(o.pixels)?,
+            state: flat(o.state)?,
+            ..ObsBatch::default()
+        };
+        let f = g.features(&batch)?.flatten_all()?.to_vec1::<f32>()?;
+        if f.len() != layout.feature_dim {
+            return Err(TraitsError::shape(
+                "grounder features",
+                vec![1, layout.feature_dim],
+                vec![f.len()],
+            )
+            .into());
+        }
+        Ok(Some(f))
     }
 
     fn train_episode(&mut self, bar: &indicatif::ProgressBar) -> Result<f64> {
@@ -615,9 +671,11 @@ impl Trainer {
                         memory_budget: None,
                     },
                 )?;
+                let f = self.features_of(&obs)?;
                 held.push(&record(
                     task,
                     &obs,
+                    f.as_deref(),
                     &vec![0.0; layout.action_dim],
                     0.0,
                     true,
@@ -631,7 +689,16 @@ impl Trainer {
                     if let Some(x) = s.info.success {
                         success = Some(success.unwrap_or(false) || x);
                     }
-                    held.push(&record(task, &s.obs, &a, s.reward, false, s.terminated))?;
+                    let f = self.features_of(&s.obs)?;
+                    held.push(&record(
+                        task,
+                        &s.obs,
+                        f.as_deref(),
+                        &a,
+                        s.reward,
+                        false,
+                        s.terminated,
+                    ))?;
                     if s.done() {
                         break;
                     }
@@ -726,10 +793,12 @@ impl Trainer {
     }
 }
 
-/// The replay row of an env observation (no cached features).
+/// The replay row of an env observation, with the grounder's cached features when the
+/// replay stores them.
 fn record<'a>(
     task: usize,
     obs: &'a Observation,
+    features: Option<&'a [f32]>,
     action: &'a [f32],
     reward: f64,
     first: bool,
@@ -743,7 +812,7 @@ fn record<'a>(
         is_first: first,
         is_terminal: terminal,
         task: task as u32,
-        features: None,
+        features,
     }
 }
 

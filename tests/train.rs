@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use girl::presets::{Preset, Size};
 use girl::trainer::{RunConfig, Trainer};
-use girl_envs::{make, EnvOptions};
+use girl_envs::{make, EnvOptions, ObsMode};
 use rand::SeedableRng;
 
 fn tmp(name: &str) -> PathBuf {
@@ -99,6 +99,92 @@ fn msae_pretrains_on_the_prefill_before_the_first_update() {
 }
 
 /// The mean return of uniform random actions over `episodes` seeded episodes.
+#[test]
+fn frozen_backbone_features_are_cached_once_per_step() {
+    let fixture = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("crates/girl-grounding/tests/fixtures/dinov2_tiny/model.safetensors");
+    let opts = EnvOptions {
+        obs: ObsMode::Pixels,
+        ..EnvOptions::default()
+    };
+    let mut cfg = RunConfig::new(
+        "native/reacher",
+        opts,
+        Preset::Girl,
+        Size::Small,
+        3,
+        Some(fixture),
+    )
+    .unwrap();
+    cfg.steps = 330;
+    cfg.prefill = 300;
+    cfg.batch = 4;
+    cfg.seq = 8;
+    cfg.eval_every = 0;
+    cfg.eval_episodes = 1;
+    cfg.checkpoint_every = 1_000_000;
+    cfg.dfm_horizon = 10;
+    let dir = tmp("features");
+    let mut t = Trainer::open(&dir, cfg).unwrap().quiet();
+    let layout = *t.agent().layout();
+    assert_eq!(layout.feature_dim, 32, "the tiny backbone's CLS width");
+    let summary = t.run().unwrap();
+    assert!(summary.updates > 0);
+    let replay = t.replay(0).unwrap();
+    let b = replay.window(replay.len() - 8, 8).unwrap();
+    let dev = candle_core::Device::Cpu;
+    let obs = girl::batch::observations(&b, &layout, &dev).unwrap();
+    let g = t.agent().grounder();
+    let input = girl::batch::grounder_batch(g, &b, &obs, &layout, &dev).unwrap();
+    let cached = input
+        .features
+        .clone()
+        .expect("the update reads the cached features");
+    let fresh = g
+        .features(&girl::traits::ObsBatch {
+            pixels: input.pixels.clone(),
+            ..Default::default()
+        })
+        .unwrap();
+    let diff = (cached - &fresh)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    let scale = fresh
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(
+        scale > 0.0 && diff <= 1e-5 * scale,
+        "stored features differ by {diff}"
+    );
+    // grounding from the cache equals grounding from the frames
+    let from_pixels = g
+        .ground(&girl::traits::ObsBatch {
+            pixels: input.pixels.clone(),
+            ..Default::default()
+        })
+        .unwrap();
+    let from_cache = g.ground(&input).unwrap();
+    let d = (from_pixels - from_cache)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(d <= 1e-4, "grounding from the cache differs by {d}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 fn random_return(env: &str, episodes: u64) -> f64 {
     let mut env = make(env, &EnvOptions::default()).unwrap();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);

@@ -150,6 +150,18 @@ impl Dinov2Grounder {
         Ok(Tensor::cat(&out, 0)?.detach())
     }
 
+    /// Cached features checked against the backbone's width: `[N, d_c]`, `N ≥ 1`.
+    pub fn checked_features(&self, f: &Tensor) -> Result<Tensor> {
+        let d = self.backbone.config().hidden_size;
+        match f.dims() {
+            [n, c] if *n > 0 && *c == d => Ok(f.detach()),
+            dims => Err(GroundingError::invalid(
+                "ObsBatch.features",
+                format!("cached DINOv2 features {dims:?}, expected [N ≥ 1, {d}]"),
+            )),
+        }
+    }
+
     /// `c = LN(W_proj f + b_proj)` for cached features `[N, d_c]`.
     pub fn project(&self, features: &Tensor) -> Result<Tensor> {
         self.proj.forward(&features.detach())
@@ -170,7 +182,11 @@ impl Grounder for Dinov2Grounder {
         GrounderInput::Pixels
     }
 
+    /// From `obs.features` when present (cached Φ(o)), else from `obs.pixels`.
     fn ground(&self, obs: &ObsBatch) -> girl_traits::Result<Tensor> {
+        if let Some(f) = &obs.features {
+            return Ok(self.project(&self.checked_features(f)?)?);
+        }
         let pixels = obs.pixels.as_ref().ok_or_else(|| {
             girl_traits::Error::invalid("ObsBatch.pixels", "the DINOv2 grounder needs frames")
         })?;
@@ -183,5 +199,17 @@ impl Grounder for Dinov2Grounder {
 
     fn is_frozen(&self) -> bool {
         true
+    }
+
+    /// The CLS width `d_c` (768 for B/14).
+    fn feature_dim(&self) -> Option<usize> {
+        Some(self.backbone.config().hidden_size)
+    }
+
+    fn features(&self, obs: &ObsBatch) -> girl_traits::Result<Tensor> {
+        let pixels = obs.pixels.as_ref().ok_or_else(|| {
+            girl_traits::Error::invalid("ObsBatch.pixels", "the DINOv2 grounder needs frames")
+        })?;
+        Ok(Dinov2Grounder::features(self, pixels)?)
     }
 }

@@ -228,11 +228,21 @@ impl Distilling {
 
     /// eq:distill for frames `[N, C, H, W]`: `mean_t ‖Φ̂(o_t) − sg(W_proj Φ(o_t))‖²`.
     pub fn distill_loss(&self, pixels: &Tensor) -> Result<Tensor> {
-        let target = self
-            .teacher
-            .projection()
-            .linear_no_bias(&self.teacher.features(pixels)?)?
-            .detach();
+        self.distill_loss_cached(pixels, None)
+    }
+
+    /// [`Distilling::distill_loss`] with the teacher's features Φ(o_t) `[N, d_c]` taken from a
+    /// cache when given (the teacher then does not run).
+    pub fn distill_loss_cached(
+        &self,
+        pixels: &Tensor,
+        features: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let phi = match features {
+            Some(f) => self.teacher.checked_features(f)?,
+            None => self.teacher.features(pixels)?,
+        };
+        let target = self.teacher.projection().linear_no_bias(&phi)?.detach();
         let pred = self.student.forward(pixels)?;
         Ok((pred - target)?.sqr()?.sum(1)?.mean(0)?)
     }
@@ -300,6 +310,19 @@ impl Grounder for Distilling {
         true
     }
 
+    /// The teacher's CLS width until the teacher retires, then `None`.
+    fn feature_dim(&self) -> Option<usize> {
+        if self.retired_at().is_some() {
+            None
+        } else {
+            self.teacher.feature_dim()
+        }
+    }
+
+    fn features(&self, obs: &ObsBatch) -> girl_traits::Result<Tensor> {
+        Grounder::features(&self.teacher, obs)
+    }
+
     /// eq:distill while distillation runs (from `start_step` until retirement), else `None`.
     fn aux_loss(
         &self,
@@ -312,7 +335,9 @@ impl Grounder for Distilling {
         let pixels = obs.pixels.as_ref().ok_or_else(|| {
             girl_traits::Error::invalid("ObsBatch.pixels", "the distilled grounder needs frames")
         })?;
-        Ok(Some(self.distill_loss(pixels)?))
+        Ok(Some(
+            self.distill_loss_cached(pixels, obs.features.as_ref())?,
+        ))
     }
 
     /// Starts distillation at `start_step` and feeds the loss to the retirement criterion.

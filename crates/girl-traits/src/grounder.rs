@@ -17,16 +17,16 @@ pub struct ObsBatch {
     pub window: Option<Tensor>,
     /// Which window entries are real `[N, W]` (1) rather than padding before an episode start (0).
     pub window_mask: Option<Tensor>,
+    /// Cached features of the grounder's frozen part `[N, d_f]` ([`Grounder::features`],
+    /// stored by a replay once per observation): a grounder that offers them reads these in
+    /// place of the observations they were computed from.
+    pub features: Option<Tensor>,
 }
 
 impl ObsBatch {
     /// The batch size `N`, from the first field present.
     pub fn len(&self) -> Result<usize> {
-        match [&self.pixels, &self.state, &self.window]
-            .into_iter()
-            .flatten()
-            .next()
-        {
+        match self.fields().next() {
             Some(t) => Ok(t.dim(0)?),
             None => Err(Error::invalid("ObsBatch", "holds no observations")),
         }
@@ -39,12 +39,16 @@ impl ObsBatch {
 
     /// The device of the first field present (CPU when empty).
     pub fn device(&self) -> Device {
-        [&self.pixels, &self.state, &self.window]
-            .into_iter()
-            .flatten()
+        self.fields()
             .next()
             .map(|t| t.device().clone())
             .unwrap_or(Device::Cpu)
+    }
+
+    fn fields(&self) -> impl Iterator<Item = &Tensor> {
+        [&self.pixels, &self.state, &self.window, &self.features]
+            .into_iter()
+            .flatten()
     }
 }
 
@@ -88,6 +92,22 @@ pub trait Grounder {
     /// computed once per observation and cached.
     fn is_frozen(&self) -> bool {
         false
+    }
+    /// The length `d_f` of the features of the grounder's frozen part (DINOv2's CLS token
+    /// Φ(o)) that a replay can compute once per observation with [`Grounder::features`] and
+    /// hand back in [`ObsBatch::features`], so that an update never runs the backbone; `None`
+    /// (the default) when there is nothing to cache, or nothing any more (a distilling
+    /// grounder after it retired its teacher).
+    fn feature_dim(&self) -> Option<usize> {
+        None
+    }
+    /// The frozen part's features `[N, d_f]` of a batch, detached (see
+    /// [`Grounder::feature_dim`]). The default is an error: nothing to cache.
+    fn features(&self, _obs: &ObsBatch) -> Result<Tensor> {
+        Err(Error::invalid(
+            "Grounder::features",
+            "this grounder has no cacheable features (feature_dim() is None)",
+        ))
     }
     /// The grounder's own training loss on a batch (the MSAE's masked reconstruction, the
     /// VAE's ELBO, the student's distillation loss), which the agent adds to the world-model

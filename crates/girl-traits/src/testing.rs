@@ -182,7 +182,9 @@ pub fn check_env<E: Env>(mut make: impl FnMut() -> E, episodes: usize) -> Result
 }
 
 /// Checks a [`Grounder`] on a batch it should accept: output `[N, d_g]`, finite, deterministic
-/// for the same input; and that an empty batch is an error, not a panic.
+/// for the same input; that an empty batch is an error, not a panic; and, for a grounder with
+/// cacheable features ([`Grounder::feature_dim`]), that grounding from the cached features
+/// alone gives the same `c_t` and that features of the wrong length are an error.
 pub fn check_grounder(g: &dyn Grounder, batch: &ObsBatch) -> Result<()> {
     let n = batch.len()?;
     let c = g.ground(batch)?;
@@ -206,6 +208,38 @@ pub fn check_grounder(g: &dyn Grounder, batch: &ObsBatch) -> Result<()> {
         "grounder.empty_batch",
         || "accepted an empty batch".into(),
     )?;
+    if let Some(d) = g.feature_dim() {
+        let f = g.features(batch)?;
+        ensure(f.dims() == [n, d], "grounder.features_shape", || {
+            format!("features {:?}, expected [{n}, {d}]", f.dims())
+        })?;
+        let cached = g
+            .ground(&ObsBatch {
+                features: Some(f.clone()),
+                ..ObsBatch::default()
+            })?
+            .to_dtype(DType::F64)?
+            .flatten_all()?
+            .to_vec1::<f64>()?;
+        let worst = v
+            .iter()
+            .zip(&cached)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        ensure(worst <= 1e-5, "grounder.cached_features", || {
+            format!("grounding from cached features differs by {worst:e}")
+        })?;
+        let wrong = Tensor::zeros((n, d + 1), DType::F32, &f.device().clone())?;
+        ensure(
+            g.ground(&ObsBatch {
+                features: Some(wrong),
+                ..ObsBatch::default()
+            })
+            .is_err(),
+            "grounder.features_dim",
+            || format!("accepted cached features of length {} for d_f = {d}", d + 1),
+        )?;
+    }
     Ok(())
 }
 
