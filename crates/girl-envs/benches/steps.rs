@@ -46,6 +46,105 @@ fn measure(env: &mut dyn Env, budget: Duration) -> girl_traits::Result<(f64, f64
     Ok((steps as f64 / stepping.as_secs_f64(), reset_ms))
 }
 
+/// µs per `PhysicsWorld::step` of `world`, over about `budget`.
+fn time_world(world: &mut rapier3d::prelude::PhysicsWorld, budget: Duration) -> f64 {
+    for _ in 0..50 {
+        world.step();
+    }
+    let (mut steps, t) = (0usize, Instant::now());
+    while t.elapsed() < budget {
+        for _ in 0..256 {
+            world.step();
+        }
+        steps += 256;
+    }
+    t.elapsed().as_secs_f64() * 1e6 / steps as f64
+}
+
+/// What one rapier step costs before any task logic: the floor under every native task's
+/// step time (the cheetah runs one physics step per env step).
+fn rapier_floor(budget: Duration) {
+    use rapier3d::prelude::*;
+    let world = || {
+        let mut w = PhysicsWorld::new();
+        w.gravity = Vector::new(0.0, -9.81, 0.0);
+        w.integration_parameters.dt = 0.01;
+        w
+    };
+    let ground = |w: &mut PhysicsWorld| {
+        let g = w.insert_body(RigidBodyBuilder::fixed());
+        w.colliders
+            .insert_with_parent(ColliderBuilder::cuboid(50.0, 0.1, 1.0), g, &mut w.bodies);
+        g
+    };
+    let mut empty = world();
+    let us_empty = time_world(&mut empty, budget);
+    // one dynamic ball resting on the ground: one contact pair
+    let mut contact = world();
+    ground(&mut contact);
+    let b = contact.insert_body(
+        RigidBodyBuilder::dynamic()
+            .translation(Vector::new(0.0, 0.3, 0.0))
+            .can_sleep(false),
+    );
+    contact
+        .colliders
+        .insert_with_parent(ColliderBuilder::ball(0.2), b, &mut contact.bodies);
+    let us_contact = time_world(&mut contact, budget);
+    // the cheetah's skeleton: torso and six links on revolute joints, two of them touching
+    // the ground
+    let mut chain = world();
+    let g = ground(&mut chain);
+    let mut parent = chain.insert_body(
+        RigidBodyBuilder::dynamic()
+            .translation(Vector::new(0.0, 0.7, 0.0))
+            .can_sleep(false),
+    );
+    chain.colliders.insert_with_parent(
+        ColliderBuilder::capsule_x(0.5, 0.046),
+        parent,
+        &mut chain.bodies,
+    );
+    let root = GenericJointBuilder::new(
+        JointAxesMask::LIN_Z | JointAxesMask::ANG_X | JointAxesMask::ANG_Y,
+    )
+    .local_anchor1(Vector::new(0.0, 0.7, 0.0));
+    chain.impulse_joints.insert(g, parent, root, true);
+    let torso = parent;
+    for (side, x) in [(-1.0f32, -0.5f32), (1.0, 0.5)] {
+        parent = torso;
+        for k in 0..3 {
+            let y = 0.7 - 0.2 * (k as f32 + 1.0);
+            let link = chain.insert_body(
+                RigidBodyBuilder::dynamic()
+                    .translation(Vector::new(x + side * 0.05 * k as f32, y, 0.0))
+                    .can_sleep(false),
+            );
+            chain.colliders.insert_with_parent(
+                ColliderBuilder::capsule_y(0.1, 0.046),
+                link,
+                &mut chain.bodies,
+            );
+            let j = RevoluteJointBuilder::new(Vector::Z)
+                .local_anchor1(Vector::new(if k == 0 { x } else { 0.0 }, -0.1, 0.0))
+                .local_anchor2(Vector::new(0.0, 0.1, 0.0))
+                .contacts_enabled(false)
+                .motor_model(MotorModel::ForceBased)
+                .motor(0.0, 0.0, 10.0, 1.0);
+            chain.impulse_joints.insert(parent, link, j, true);
+            parent = link;
+        }
+    }
+    let us_chain = time_world(&mut chain, budget);
+    println!();
+    println!("rapier3d's floor (PhysicsWorld::step, dt 0.01, no task logic):");
+    println!("| world | µs/step |");
+    println!("|---|---:|");
+    println!("| empty | {us_empty:.2} |");
+    println!("| one ball on the ground (one contact) | {us_contact:.2} |");
+    println!("| 7 bodies, 6 motorised hinges, planar root, ground contacts | {us_chain:.2} |");
+}
+
 fn load() -> String {
     std::fs::read_to_string("/proc/loadavg")
         .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
@@ -86,6 +185,7 @@ fn main() {
             );
         }
     }
+    rapier_floor(budget);
     #[cfg(feature = "gymnasium")]
     bridge(budget, cheetah_native);
     #[cfg(not(feature = "gymnasium"))]
