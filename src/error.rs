@@ -57,6 +57,9 @@ pub enum Error {
         /// The largest capacity that fits.
         fits: u64,
     },
+    /// From the statistics (grid reports).
+    #[error(transparent)]
+    Eval(#[from] girl_eval::EvalError),
     /// The replay holds fewer steps than one sampled window needs.
     #[error("replay holds {len} steps, a window needs {need}")]
     NotEnoughData {

@@ -12,6 +12,7 @@ pub mod batch;
 pub mod checkpoint;
 mod error;
 pub mod fsio;
+pub mod grid;
 pub mod normalise;
 pub mod presets;
 pub mod replay;

@@ -126,6 +126,38 @@ impl RunConfig {
         Ok(())
     }
 
+    /// Applies `PATH=VALUE` overrides through the configuration's JSON form (`PATH` dotted,
+    /// `VALUE` JSON or a bare string), then validates: `agent.actor_critic.entropy=0.01`,
+    /// `batch=16`. An unknown path is an error.
+    pub fn with_overrides(self, sets: &[String]) -> Result<Self> {
+        if sets.is_empty() {
+            return Ok(self);
+        }
+        let bad = |s: &str, why: String| -> Error {
+            TraitsError::invalid(format!("--set {s}"), why).into()
+        };
+        let mut v = serde_json::to_value(&self).map_err(|e| TraitsError::external("config", e))?;
+        for s in sets {
+            let (path, value) = s
+                .split_once('=')
+                .ok_or_else(|| bad(s, "expected PATH=VALUE".into()))?;
+            let value: serde_json::Value = serde_json::from_str(value)
+                .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
+            let mut at = &mut v;
+            for key in path.split('.') {
+                at = at
+                    .get_mut(key)
+                    .ok_or_else(|| bad(s, format!("no field `{key}` in the run configuration")))?;
+            }
+            *at = value;
+        }
+        let cfg: RunConfig = serde_json::from_value(v).map_err(|e| {
+            TraitsError::invalid("--set", format!("the overridden configuration: {e}"))
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
     fn task_ids(&self) -> Result<Vec<String>> {
         task_ids(&self.env)
     }
@@ -658,52 +690,7 @@ impl Trainer {
         for task in 0..tasks {
             let (mut task_ret, mut task_succ, mut task_succ_n) = (0.0, 0.0, 0.0);
             for ep in 0..episodes {
-                let seed = self.episode_seed(u64::MAX / 2 + (task * episodes + ep) as u64);
-                let (mut obs, _) = self.envs[task].reset(Some(seed))?;
-                let mut st = self.agent.act_state()?;
-                let (mut first, mut ret, mut success) = (true, 0.0, None);
-                let layout = *self.agent.layout();
-                let mut held = Replay::new(
-                    layout,
-                    crate::replay::ReplayConfig {
-                        capacity: 100_000,
-                        chunk_steps: 4096,
-                        memory_budget: None,
-                    },
-                )?;
-                let f = self.features_of(&obs)?;
-                held.push(&record(
-                    task,
-                    &obs,
-                    f.as_deref(),
-                    &vec![0.0; layout.action_dim],
-                    0.0,
-                    true,
-                    false,
-                ))?;
-                loop {
-                    let a = self.agent.act(&mut st, &obs, first, task, false)?;
-                    first = false;
-                    let s = self.envs[task].step(&a)?;
-                    ret += s.reward;
-                    if let Some(x) = s.info.success {
-                        success = Some(success.unwrap_or(false) || x);
-                    }
-                    let f = self.features_of(&s.obs)?;
-                    held.push(&record(
-                        task,
-                        &s.obs,
-                        f.as_deref(),
-                        &a,
-                        s.reward,
-                        false,
-                        s.terminated,
-                    ))?;
-                    if s.done() {
-                        break;
-                    }
-                    obs = s.obs;
-                }
+                let (held, ret, success) = self.held_out_episode(task, task * episodes + ep)?;
                 sum += ret;
                 task_ret += ret;
                 if let Some(s) = success {
@@ -714,8 +701,8 @@ impl Trainer {
                 }
                 m.insert(format!("return_task{task}_ep{ep}"), ret);
                 if ep == 0 {
-                    if let Some(d) = self.held_out_dfm(&held, task)? {
-                        dfm_sum += d;
+                    if let Some(d) = self.held_out_dfm(&held, task, self.cfg.dfm_horizon)? {
+                        dfm_sum += d.dfm;
                         dfm_n += 1.0;
                     }
                 }
@@ -735,14 +722,120 @@ impl Trainer {
         Ok(m)
     }
 
-    /// DFM(L) on one held-out episode, L = min(dfm_horizon, length − prefix).
-    fn held_out_dfm(&mut self, held: &Replay, task: usize) -> Result<Option<f64>> {
+    /// Evaluation episode `index` of `task` with the policy's mode, held out (never in the
+    /// training replay): the episode as a replay of its own, its return and, when the env
+    /// reports one, whether it succeeded at any step.
+    fn held_out_episode(
+        &mut self,
+        task: usize,
+        index: usize,
+    ) -> Result<(Replay, f64, Option<bool>)> {
+        let seed = self.episode_seed(u64::MAX / 2 + index as u64);
+        let (mut obs, _) = self.envs[task].reset(Some(seed))?;
+        let mut st = self.agent.act_state()?;
+        let (mut first, mut ret, mut success) = (true, 0.0, None);
+        let layout = *self.agent.layout();
+        let mut held = Replay::new(
+            layout,
+            crate::replay::ReplayConfig {
+                capacity: 100_000,
+                chunk_steps: 4096,
+                memory_budget: None,
+            },
+        )?;
+        let f = self.features_of(&obs)?;
+        held.push(&record(
+            task,
+            &obs,
+            f.as_deref(),
+            &vec![0.0; layout.action_dim],
+            0.0,
+            true,
+            false,
+        ))?;
+        loop {
+            let a = self.agent.act(&mut st, &obs, first, task, false)?;
+            first = false;
+            let s = self.envs[task].step(&a)?;
+            ret += s.reward;
+            if let Some(x) = s.info.success {
+                success = Some(success.unwrap_or(false) || x);
+            }
+            let f = self.features_of(&s.obs)?;
+            held.push(&record(
+                task,
+                &s.obs,
+                f.as_deref(),
+                &a,
+                s.reward,
+                false,
+                s.terminated,
+            ))?;
+            if s.done() {
+                break;
+            }
+            obs = s.obs;
+        }
+        Ok((held, ret, success))
+    }
+
+    /// DFM on `episodes` held-out episodes per task, at every horizon in `horizons` (each
+    /// capped by the episode's length after the 5-step prefix): `DFM(L)` averaged over
+    /// episodes and tasks, by L. The per-step KLs of one open-loop roll to the longest horizon
+    /// give every shorter `DFM(L)` (eq:dfm is a running mean). Training state is untouched.
+    pub fn dfm_curve(
+        &mut self,
+        horizons: &[usize],
+        episodes: usize,
+    ) -> Result<std::collections::BTreeMap<usize, f64>> {
+        let longest = horizons.iter().copied().max().unwrap_or(0);
+        if longest == 0 || episodes == 0 {
+            return Err(TraitsError::invalid(
+                "dfm_curve",
+                "needs a horizon ≥ 1 and at least one episode",
+            )
+            .into());
+        }
+        let saved = self.agent.noise_states();
+        let out = (|| {
+            let mut sums: std::collections::BTreeMap<usize, (f64, f64)> = Default::default();
+            for task in 0..self.envs.len() {
+                for ep in 0..episodes {
+                    let (held, _, _) = self.held_out_episode(task, task * episodes + ep)?;
+                    let Some(d) = self.held_out_dfm(&held, task, longest)? else {
+                        continue;
+                    };
+                    for &l in horizons {
+                        let l = l.min(d.per_step.len());
+                        if l == 0 {
+                            continue;
+                        }
+                        let v = d.per_step[..l].iter().sum::<f64>() / l as f64;
+                        let e = sums.entry(l).or_insert((0.0, 0.0));
+                        e.0 += v;
+                        e.1 += 1.0;
+                    }
+                }
+            }
+            Ok(sums.into_iter().map(|(l, (s, n))| (l, s / n)).collect())
+        })();
+        self.agent.restore_noise(&saved);
+        out
+    }
+
+    /// The open-loop drift on one held-out episode, L = min(horizon, length − prefix).
+    fn held_out_dfm(
+        &mut self,
+        held: &Replay,
+        task: usize,
+        horizon: usize,
+    ) -> Result<Option<girl_rssm::Dfm>> {
         let len = held.len();
         let prefix = 5usize;
         if len < prefix + 2 {
             return Ok(None);
         }
-        let horizon = self.cfg.dfm_horizon.min(len - prefix);
+        let horizon = horizon.min(len - prefix);
         // a fixed stream: measuring DFM must not move the training RNGs
         let mut rng = Noise::new(task as u64);
         let mut b = held.window(0, len)?;
@@ -754,11 +847,11 @@ impl Trainer {
         let obs = observations(&b, &layout, &dev)?;
         let c = crate::batch::ground(self.agent.grounder(), &b, &obs, &layout, &dev)?.detach();
         let seq = sequence_batch(&b, &layout, obs, c, self.envs.len() > 1, &dev)?;
-        let d = self
-            .agent
-            .world_model()
-            .dfm(&seq, prefix, horizon, &mut rng)?;
-        Ok(Some(d.dfm))
+        Ok(Some(
+            self.agent
+                .world_model()
+                .dfm(&seq, prefix, horizon, &mut rng)?,
+        ))
     }
 
     fn checkpoint(&mut self) -> Result<()> {

@@ -4,8 +4,7 @@ use std::path::PathBuf;
 
 use girl::presets::{Preset, Size};
 use girl::trainer::{RunConfig, Trainer};
-use girl_envs::{make, EnvOptions, ObsMode};
-use rand::SeedableRng;
+use girl_envs::{EnvOptions, ObsMode};
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("girl-train-{name}-{}", std::process::id()));
@@ -98,7 +97,6 @@ fn msae_pretrains_on_the_prefill_before_the_first_update() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// The mean return of uniform random actions over `episodes` seeded episodes.
 #[test]
 fn frozen_backbone_features_are_cached_once_per_step() {
     let fixture = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -185,22 +183,9 @@ fn frozen_backbone_features_are_cached_once_per_step() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The mean return of uniform random actions over `episodes` seeded episodes.
 fn random_return(env: &str, episodes: u64) -> f64 {
-    let mut env = make(env, &EnvOptions::default()).unwrap();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);
-    let mut total = 0.0;
-    for ep in 0..episodes {
-        env.reset(Some(1000 + ep)).unwrap();
-        loop {
-            let a = env.action_space().sample(&mut rng);
-            let s = env.step(&a).unwrap();
-            total += s.reward;
-            if s.done() {
-                break;
-            }
-        }
-    }
-    total / episodes as f64
+    girl::grid::random_return(env, &EnvOptions::default(), episodes, 99).unwrap()
 }
 
 /// The small GIRL-NoGround preset learns `native/reach` (dense reward `exp(−d/0.1)` per step,

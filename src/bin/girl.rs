@@ -79,31 +79,9 @@ struct TrainArgs {
     quiet: bool,
 }
 
-/// Applies `--set PATH=VALUE` overrides to a run configuration through its JSON form.
+/// Applies `--set PATH=VALUE` overrides to a run configuration ([`RunConfig::with_overrides`]).
 fn apply_overrides(cfg: RunConfig, sets: &[String]) -> Result<RunConfig> {
-    if sets.is_empty() {
-        return Ok(cfg);
-    }
-    let mut v = serde_json::to_value(&cfg)?;
-    for s in sets {
-        let (path, value) = s
-            .split_once('=')
-            .with_context(|| format!("--set {s}: expected PATH=VALUE"))?;
-        let value: serde_json::Value = serde_json::from_str(value)
-            .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
-        let mut at = &mut v;
-        for key in path.split('.') {
-            at = at
-                .get_mut(key)
-                .with_context(|| format!("--set {s}: no field `{key}` in the run configuration"))?;
-        }
-        *at = value;
-    }
-    let cfg: RunConfig =
-        serde_json::from_value(v).context("--set: the overridden configuration")?;
-    cfg.validate()
-        .context("--set: the overridden configuration")?;
-    Ok(cfg)
+    Ok(cfg.with_overrides(sets)?)
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]

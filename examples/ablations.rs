@@ -1,0 +1,60 @@
+//! The ablation grid of sec:ablations as one command: methods × tasks × seeds of `girl train`
+//! runs, every run's final normalised score in girl-eval's `SCORES.json`, the
+//! tab:dmc_main / tab:ablations-style tables (IQM, PI, DFM(L) with stratified-bootstrap
+//! intervals) and the DFM-vs-horizon figure of sec:dfm_horizon.
+//!
+//! ```sh
+//! cargo run --release --example ablations                      # native tasks, state, CPU scale
+//! cargo run --release --example ablations -- --shard 0/2 &     # spread over two processes,
+//! cargo run --release --example ablations -- --shard 1/2 &     # then:
+//! cargo run --release --example ablations -- --report-only
+//! cargo run --release --example ablations -- --obs pixels --methods girl,no-ground,vae,distill \
+//!     --dinov2-weights DIR/model.safetensors
+//! ```
+//! Rerunning the same command resumes: finished runs are read back, unfinished ones continue
+//! from their last checkpoint. Flags: `--help`; the layout of the directory: `docs/suites.md`.
+
+use std::path::PathBuf;
+
+use clap::Parser;
+use girl::grid::{GridArgs, GridDefaults, ObsFlag};
+use girl::presets::Preset;
+
+#[derive(Parser)]
+#[command(about = "The ablation grid: presets × tasks × seeds → SCORES.json, tables, DFM figure")]
+struct Args {
+    #[command(flatten)]
+    grid: GridArgs,
+}
+
+fn main() -> anyhow::Result<()> {
+    girl_traits::alloc::retain_freed_memory();
+    let a = Args::parse();
+    let pixels = a.grid.obs.is_some_and(|o| o != ObsFlag::State);
+    // the pixel-only methods join when the grid observes pixels
+    let mut methods = vec![
+        Preset::Girl,
+        Preset::NoGround,
+        Preset::FixedBeta,
+        Preset::NoIntrinsic,
+        Preset::Dreamer,
+    ];
+    if pixels {
+        methods.push(Preset::Vae);
+        if a.grid.dinov2_weights.is_some() {
+            methods.push(Preset::Distill);
+        }
+    }
+    let defaults = GridDefaults {
+        methods,
+        tasks: vec![
+            "native/reach".into(),
+            "native/acrobot-swingup-sparse".into(),
+        ],
+        obs: ObsFlag::State,
+        steps: 4_000,
+        out: PathBuf::from("runs/ablations"),
+    };
+    a.grid.main(&defaults)?;
+    Ok(())
+}

@@ -1,0 +1,64 @@
+//! DeepMind Control from pixels (tab:tasks): the five diagnostic tasks and the three
+//! distractor variants, GIRL grounded by DINOv2 (`--dinov2-weights`) or by the distilled
+//! student (`--methods distill`), against the Dreamer-style baseline, through the gymnasium
+//! bridge. The same grid machinery as `examples/ablations.rs` (SCORES.json, tables, DFM figure).
+//!
+//! ```sh
+//! bash scripts/setup-python.sh
+//! VIRTUAL_ENV=$PWD/.venv MUJOCO_GL=egl cargo run --release --features gymnasium --example dmc -- \
+//!     --dinov2-weights DIR/model.safetensors
+//! ```
+
+use std::path::PathBuf;
+
+use clap::Parser;
+use girl::grid::{GridArgs, GridDefaults, ObsFlag};
+use girl::presets::Preset;
+
+#[derive(Parser)]
+#[command(about = "DMC from pixels: five diagnostic tasks and three distractor variants")]
+struct Args {
+    #[command(flatten)]
+    grid: GridArgs,
+}
+
+fn main() -> anyhow::Result<()> {
+    girl_traits::alloc::retain_freed_memory();
+    let a = Args::parse();
+    if !cfg!(feature = "gymnasium") {
+        eprintln!(
+            "DeepMind Control runs through the gymnasium bridge. Set it up and build with it:\n\n    \
+             bash scripts/setup-python.sh\n    \
+             VIRTUAL_ENV=$PWD/.venv MUJOCO_GL=egl cargo run --release --features gymnasium --example dmc -- --dinov2-weights DIR/model.safetensors"
+        );
+        std::process::exit(2);
+    }
+    let uses_dinov2 = a.grid.methods.is_empty()
+        || a.grid.methods.iter().any(|m| {
+            matches!(
+                m,
+                Preset::Girl | Preset::FixedBeta | Preset::NoIntrinsic | Preset::Distill
+            )
+        });
+    if uses_dinov2 && a.grid.dinov2_weights.is_none() {
+        eprintln!(
+            "GIRL grounds DMC pixels with DINOv2: pass --dinov2-weights DIR/model.safetensors \
+             (Hugging Face facebook/dinov2-base layout, config.json beside it), or choose \
+             methods that need no backbone, e.g. --methods no-ground,vae,dreamer"
+        );
+        std::process::exit(2);
+    }
+    let defaults = GridDefaults {
+        methods: vec![Preset::Girl, Preset::Dreamer],
+        tasks: girl_envs::DMC_IDS
+            .iter()
+            .chain(&girl_envs::DMC_DISTRACTOR_IDS)
+            .map(|t| t.to_string())
+            .collect(),
+        obs: ObsFlag::Pixels,
+        steps: 20_000,
+        out: PathBuf::from("runs/dmc"),
+    };
+    a.grid.main(&defaults)?;
+    Ok(())
+}

@@ -1,0 +1,93 @@
+//! The experiment grid end to end: runs, resume, SCORES.json and the report.
+
+use std::path::PathBuf;
+
+use girl::grid::{report, run, GridSpec};
+use girl::presets::{Preset, Size};
+use girl_envs::EnvOptions;
+use girl_eval::{Bootstrap, ScoreSet};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("girl-grid-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn tiny() -> GridSpec {
+    GridSpec {
+        methods: vec![Preset::NoGround, Preset::Dreamer],
+        tasks: vec!["native/reacher".into()],
+        seeds: vec![0, 1],
+        size: Size::Small,
+        steps: 150,
+        prefill: Some(100),
+        env_options: EnvOptions::default(),
+        dinov2: None,
+        eval_episodes: 1,
+        dfm_horizons: vec![5, 10, 20],
+        dfm_episodes: 1,
+        overrides: vec!["batch=4".into(), "seq=8".into()],
+    }
+}
+
+#[test]
+fn a_grid_runs_resumes_and_reports() {
+    let out = tmp("tiny");
+    let spec = tiny();
+    // two shards, as two processes would run them
+    let a = run(&spec, &out, (0, 2), true).unwrap();
+    let b = run(&spec, &out, (1, 2), true).unwrap();
+    assert_eq!(a.len() + b.len(), 4);
+    for r in a.iter().chain(&b) {
+        assert!(r.final_return.is_finite());
+        assert_eq!(r.env_steps, 150);
+        assert_eq!(
+            r.dfm.keys().copied().collect::<Vec<_>>(),
+            vec![5, 10, 20],
+            "DFM at every horizon"
+        );
+        assert!(r.dfm.values().all(|d| d.is_finite() && *d >= 0.0));
+    }
+    // a second pass reads the finished cells back
+    let again = run(&spec, &out, (0, 1), true).unwrap();
+    assert_eq!(again.len(), 4);
+    for r in &again {
+        let first = a
+            .iter()
+            .chain(&b)
+            .find(|x| x.method == r.method && x.seed == r.seed);
+        assert_eq!(Some(r), first);
+    }
+    // another grid in the same directory is refused
+    let mut other = tiny();
+    other.steps = 300;
+    assert!(run(&other, &out, (0, 1), true).is_err());
+    assert!(run(&spec, &out, (2, 2), true).is_err());
+
+    let bs = Bootstrap {
+        reps: 200,
+        seed: 0,
+        ..Bootstrap::default()
+    };
+    let rep = report(&out, &bs).unwrap();
+    assert_eq!(rep.done, (4, 4));
+    let scores = ScoreSet::from_path(out.join("SCORES.json")).unwrap();
+    assert_eq!(scores.len(), 2);
+    let ng = scores.get("GIRL-NoGround").unwrap();
+    assert_eq!((ng.num_runs(), ng.num_tasks()), (2, 1));
+    // normalised with the measured random return and the reacher's best return 0
+    let raw = ScoreSet::from_path(out.join("RAW_SCORES.json")).unwrap();
+    let random =
+        girl::grid::random_return("native/reacher", &EnvOptions::default(), 10, 99).unwrap();
+    let want = (raw.get("GIRL-NoGround").unwrap().get(0, 0) - random) / (0.0 - random);
+    assert!((ng.get(0, 0) - want).abs() < 1e-9);
+    let dfm = ScoreSet::from_path(out.join("DFM.json")).unwrap();
+    assert_eq!(dfm.get("Dreamer").unwrap().num_tasks(), 3);
+    assert!(rep.markdown.contains("IQM") && rep.markdown.contains("DFM(20)"));
+    assert!(
+        out.join("report/dfm.svg").exists(),
+        "the DFM-vs-horizon figure"
+    );
+    assert!(out.join("report/aggregates.json").exists());
+    let _ = std::fs::remove_dir_all(&out);
+}
