@@ -130,6 +130,15 @@ fn dmc_cheetah_run_state_and_pixels_with_action_repeat() {
     };
     assert_ne!(row_mean(0), row_mean(63));
     px.step(&[0.0; 6]).unwrap();
+    // seeds of 2³² and above (the trainer's held-out episodes) are folded, not rejected, and
+    // stay reproducible
+    let mut a = make("dmc/cheetah-run", &EnvOptions::default()).unwrap();
+    let big = u64::MAX / 2 + 7;
+    let (o1, _) = a.reset(Some(big)).unwrap();
+    let (o2, _) = a.reset(Some(big)).unwrap();
+    assert_eq!(o1.state, o2.state);
+    let (o3, _) = a.reset(Some(big + 1)).unwrap();
+    assert_ne!(o1.state, o3.state);
 }
 
 #[test]

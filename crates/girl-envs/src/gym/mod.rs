@@ -429,6 +429,7 @@ impl Env for GymEnv {
             return Err(self.error(self.t, "the Python env was closed".into()));
         }
         self.t = 0;
+        let seed = seed.map(fold_seed);
         let (h, id) = (Arc::clone(&self.handle), self.id.clone());
         let mut r = on_python(&self.id, move |py| {
             let res = h
@@ -520,9 +521,34 @@ impl Env for GymEnv {
     }
 }
 
+/// A reset seed folded into 32 bits: dm_control (through shimmy) seeds numpy's legacy
+/// `RandomState`, which rejects seeds of 2³² and above, and the trainer's held-out episodes use
+/// seeds near 2⁶³. Seeds below 2³² pass unchanged.
+pub fn fold_seed(seed: u64) -> u32 {
+    if seed <= u64::from(u32::MAX) {
+        seed as u32
+    } else {
+        // splitmix64's finaliser, then the high half: distinct large seeds stay distinct
+        // (up to 32-bit collisions)
+        let mut z = seed;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        ((z ^ (z >> 31)) >> 32) as u32
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn seeds_fold_into_32_bits() {
+        assert_eq!(fold_seed(7), 7);
+        assert_eq!(fold_seed(u64::from(u32::MAX)), u32::MAX);
+        let big = u64::MAX / 2;
+        assert_ne!(fold_seed(big), fold_seed(big + 1));
+        assert_eq!(fold_seed(big), fold_seed(big));
+    }
 
     #[test]
     fn ids_parse_into_bridge_kinds() {
