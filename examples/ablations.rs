@@ -28,7 +28,7 @@ struct Args {
 }
 
 fn main() -> anyhow::Result<()> {
-    girl_traits::alloc::retain_freed_memory();
+    girl_traits::runtime::configure();
     let a = Args::parse();
     let pixels = a.grid.obs.is_some_and(|o| o != ObsFlag::State);
     // the pixel-only methods join when the grid observes pixels

@@ -24,7 +24,7 @@ struct Args {
 }
 
 fn main() -> anyhow::Result<()> {
-    girl_traits::alloc::retain_freed_memory();
+    girl_traits::runtime::configure();
     let a = Args::parse();
     if !cfg!(feature = "gymnasium") {
         eprintln!(

@@ -76,7 +76,7 @@ struct SeedResult {
 }
 
 fn main() -> Result<()> {
-    girl_traits::alloc::retain_freed_memory();
+    girl_traits::runtime::configure();
     let a = Args::parse();
     let (env, tasks) = match a.suite.as_str() {
         "mt10" => {

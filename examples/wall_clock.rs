@@ -151,7 +151,7 @@ fn time_ms(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
 }
 
 fn main() -> Result<()> {
-    girl_traits::alloc::retain_freed_memory();
+    girl_traits::runtime::configure();
     let a = Args::parse();
     let probe = RunConfig::new(
         &a.env,

@@ -92,7 +92,7 @@ enum Obs {
 }
 
 fn main() -> Result<()> {
-    girl_traits::alloc::retain_freed_memory();
+    girl_traits::runtime::configure();
     let cli = Cli::parse();
     match cli.command {
         Command::Train(a) => {

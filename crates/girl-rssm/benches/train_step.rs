@@ -141,7 +141,7 @@ fn torch_ms(python: &PathBuf, obs: &str, steps: usize) -> Option<(f64, String)> 
 }
 
 fn main() {
-    girl_traits::alloc::retain_freed_memory();
+    girl_traits::runtime::configure();
     let filter: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| !a.starts_with("--"))

@@ -6,8 +6,8 @@
 //! of the DINOv2-B/14 forward pass at batch 50 spent about 17 % of its time in page faults.
 //! [`retain_freed_memory`] makes glibc keep freed memory in its heap for reuse instead.
 //!
-//! It is called at the top of `main` by the `girl` CLI, the examples and the benches. A library
-//! never calls it on its own: the allocator belongs to the program.
+//! [`crate::runtime::configure`] calls it at the top of `main` in the `girl` CLI, the examples
+//! and the benches. A library never calls it on its own: the allocator belongs to the program.
 
 /// On Linux with glibc, stops `malloc` from serving large requests with `mmap` and from trimming
 /// freed memory back to the OS (below 2 GiB of free heap), so the buffers of one training step

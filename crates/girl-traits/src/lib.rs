@@ -9,6 +9,7 @@
 //! trust region, [`MeanReturn`], [`LineEnv`]) and a conformance check in [`testing`].
 
 pub mod alloc;
+pub mod runtime;
 mod drift;
 mod env;
 mod error;

@@ -1,0 +1,40 @@
+//! Process-level CPU settings for programs that run candle: the allocator ([`crate::alloc`])
+//! and candle's thread pool for elementwise ops.
+//!
+//! candle 0.11 runs every elementwise op of ≥ 64 Ki elements on its own barrier pool whose
+//! caller spins until every worker is done. When another process (or another test thread) holds
+//! the other core, a worker is descheduled and the caller spins through its time slice: an
+//! update of the small GIRL agent (MSAE grounder, 8 × 16 batch) took 1 094 ms with the pool and
+//! 192–201 ms without it while one other training process ran on this 2-core machine, and 256
+//! vs 240 ms on the quiet machine (`docs/benchmarks.md`). Elementwise ops compute each element
+//! independently, so the pool's size never changes a result; matrix products keep their own
+//! (rayon) threads either way.
+//!
+//! Programs call [`configure`] at the top of `main` (the `girl` CLI, the examples and the
+//! benches do); a library never does on its own.
+
+/// What [`configure`] applied.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CpuSettings {
+    /// [`crate::alloc::retain_freed_memory`] took effect.
+    pub retain_freed_memory: bool,
+    /// candle's elementwise pool was switched off (`CANDLE_NUM_THREADS=1`); `false` when the
+    /// user had set `CANDLE_NUM_THREADS`, which is then left alone.
+    pub single_elementwise_thread: bool,
+}
+
+/// Applies [`crate::alloc::retain_freed_memory`] and, unless `CANDLE_NUM_THREADS` is set
+/// already, sets it to 1 so that candle's elementwise ops run on the calling thread. Call it
+/// first thing in `main`, before any thread starts and before the first tensor op (candle reads
+/// the variable once).
+pub fn configure() -> CpuSettings {
+    let retain = crate::alloc::retain_freed_memory();
+    let single = std::env::var_os("CANDLE_NUM_THREADS").is_none();
+    if single {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+    CpuSettings {
+        retain_freed_memory: retain,
+        single_elementwise_thread: single,
+    }
+}
