@@ -16,21 +16,15 @@
 
 use std::path::PathBuf;
 
-use clap::Parser;
 use girl::grid::{GridArgs, GridDefaults, ObsFlag};
 use girl::presets::Preset;
 
-#[derive(Parser)]
-#[command(about = "The ablation grid: presets × tasks × seeds → SCORES.json, tables, DFM figure")]
-struct Args {
-    #[command(flatten)]
-    grid: GridArgs,
-}
-
 fn main() -> anyhow::Result<()> {
     girl_traits::runtime::configure();
-    let a = Args::parse();
-    let pixels = a.grid.obs.is_some_and(|o| o != ObsFlag::State);
+    let grid = GridArgs::parse_with_about(
+        "The ablation grid: presets × tasks × seeds → SCORES.json, tables, DFM figure",
+    );
+    let pixels = grid.obs.is_some_and(|o| o != ObsFlag::State);
     // the pixel-only methods join when the grid observes pixels
     let mut methods = vec![
         Preset::Girl,
@@ -41,7 +35,7 @@ fn main() -> anyhow::Result<()> {
     ];
     if pixels {
         methods.push(Preset::Vae);
-        if a.grid.dinov2_weights.is_some() {
+        if grid.dinov2_weights.is_some() {
             methods.push(Preset::Distill);
         }
     }
@@ -55,6 +49,6 @@ fn main() -> anyhow::Result<()> {
         steps: 4_000,
         out: PathBuf::from("runs/ablations"),
     };
-    a.grid.main(&defaults)?;
+    grid.main(&defaults)?;
     Ok(())
 }

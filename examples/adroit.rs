@@ -12,28 +12,14 @@
 
 use std::path::PathBuf;
 
-use clap::Parser;
 use girl::grid::{GridArgs, GridDefaults, ObsFlag};
 use girl::presets::Preset;
 
-#[derive(Parser)]
-#[command(about = "Adroit door, hammer, pen with ProprioGIRL (MSAE grounding)")]
-struct Args {
-    #[command(flatten)]
-    grid: GridArgs,
-}
-
 fn main() -> anyhow::Result<()> {
     girl_traits::runtime::configure();
-    let a = Args::parse();
-    if !cfg!(feature = "gymnasium") {
-        eprintln!(
-            "Adroit runs through the gymnasium bridge. Set it up and build with it:\n\n    \
-             bash scripts/setup-python.sh\n    \
-             VIRTUAL_ENV=$PWD/.venv MUJOCO_GL=egl cargo run --release --features gymnasium --example adroit"
-        );
-        std::process::exit(2);
-    }
+    let grid =
+        GridArgs::parse_with_about("Adroit door, hammer, pen with ProprioGIRL (MSAE grounding)");
+    GridArgs::require_bridge("adroit", "Adroit", "");
     let defaults = GridDefaults {
         methods: vec![Preset::Girl, Preset::Dreamer],
         tasks: girl_envs::ADROIT_IDS
@@ -44,6 +30,6 @@ fn main() -> anyhow::Result<()> {
         steps: 20_000,
         out: PathBuf::from("runs/adroit"),
     };
-    a.grid.main(&defaults)?;
+    grid.main(&defaults)?;
     Ok(())
 }

@@ -11,36 +11,27 @@
 
 use std::path::PathBuf;
 
-use clap::Parser;
 use girl::grid::{GridArgs, GridDefaults, ObsFlag};
 use girl::presets::Preset;
 
-#[derive(Parser)]
-#[command(about = "DMC from pixels: five diagnostic tasks and three distractor variants")]
-struct Args {
-    #[command(flatten)]
-    grid: GridArgs,
-}
-
 fn main() -> anyhow::Result<()> {
     girl_traits::runtime::configure();
-    let a = Args::parse();
-    if !cfg!(feature = "gymnasium") {
-        eprintln!(
-            "DeepMind Control runs through the gymnasium bridge. Set it up and build with it:\n\n    \
-             bash scripts/setup-python.sh\n    \
-             VIRTUAL_ENV=$PWD/.venv MUJOCO_GL=egl cargo run --release --features gymnasium --example dmc -- --dinov2-weights DIR/model.safetensors"
-        );
-        std::process::exit(2);
-    }
-    let uses_dinov2 = a.grid.methods.is_empty()
-        || a.grid.methods.iter().any(|m| {
+    let grid = GridArgs::parse_with_about(
+        "DMC from pixels: five diagnostic tasks and three distractor variants",
+    );
+    GridArgs::require_bridge(
+        "dmc",
+        "DeepMind Control",
+        " -- --dinov2-weights DIR/model.safetensors",
+    );
+    let uses_dinov2 = grid.methods.is_empty()
+        || grid.methods.iter().any(|m| {
             matches!(
                 m,
                 Preset::Girl | Preset::FixedBeta | Preset::NoIntrinsic | Preset::Distill
             )
         });
-    if uses_dinov2 && a.grid.dinov2_weights.is_none() {
+    if uses_dinov2 && grid.dinov2_weights.is_none() {
         eprintln!(
             "GIRL grounds DMC pixels with DINOv2: pass --dinov2-weights DIR/model.safetensors \
              (Hugging Face facebook/dinov2-base layout, config.json beside it), or choose \
@@ -59,6 +50,6 @@ fn main() -> anyhow::Result<()> {
         steps: 20_000,
         out: PathBuf::from("runs/dmc"),
     };
-    a.grid.main(&defaults)?;
+    grid.main(&defaults)?;
     Ok(())
 }

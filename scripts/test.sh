@@ -5,6 +5,9 @@
 # Examples are built; benches are not run (clippy --all-targets builds them in CI).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# Tests run on parallel threads; candle's spinning elementwise pool would make them wait on each
+# other (girl_traits::runtime, docs/girl-traits.md). Results do not depend on it.
+export CANDLE_NUM_THREADS="${CANDLE_NUM_THREADS:-1}"
 cargo test --workspace
 
 bash scripts/setup-python.sh

@@ -674,7 +674,7 @@ pub struct GridDefaults {
 }
 
 /// The flags of the grid examples (`ablations`, `dmc`, `adroit`).
-#[derive(Clone, Debug, clap::Args)]
+#[derive(Clone, Debug, clap::Parser)]
 pub struct GridArgs {
     /// Methods, comma-separated (default: the example's).
     #[arg(long, value_enum, value_delimiter = ',')]
@@ -731,6 +731,26 @@ pub struct GridArgs {
 }
 
 impl GridArgs {
+    /// The flags of this process, with `about` as the `--help` text's first line.
+    pub fn parse_with_about(about: &'static str) -> Self {
+        use clap::{CommandFactory, FromArgMatches};
+        let matches = Self::command().about(about).get_matches();
+        Self::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
+    }
+
+    /// Exits with 2 and the setup commands when the example `name` (which needs the gymnasium
+    /// bridge) was built without the `gymnasium` feature.
+    pub fn require_bridge(name: &str, suite: &str, extra: &str) {
+        if !cfg!(feature = "gymnasium") {
+            eprintln!(
+                "{suite} runs through the gymnasium bridge. Set it up and build with it:\n\n    \
+                 bash scripts/setup-python.sh\n    \
+                 VIRTUAL_ENV=$PWD/.venv MUJOCO_GL=egl cargo run --release --features gymnasium --example {name}{extra}"
+            );
+            std::process::exit(2);
+        }
+    }
+
     /// The grid these flags describe over `d`.
     pub fn spec(&self, d: &GridDefaults) -> Result<GridSpec> {
         let paper = self.paper;
@@ -872,11 +892,6 @@ mod tests {
     #[test]
     fn shards_and_specs_are_checked() {
         use clap::Parser;
-        #[derive(Parser)]
-        struct A {
-            #[command(flatten)]
-            g: GridArgs,
-        }
         let d = GridDefaults {
             methods: vec![Preset::NoGround],
             tasks: vec!["native/reach".into()],
@@ -884,27 +899,24 @@ mod tests {
             steps: 100,
             out: PathBuf::from("x"),
         };
-        let a = A::parse_from(["x", "--shard", "1/3"]);
-        assert_eq!(a.g.shard().unwrap(), (1, 3));
+        let a = GridArgs::parse_from(["x", "--shard", "1/3"]);
+        assert_eq!(a.shard().unwrap(), (1, 3));
         for bad in ["3/3", "1", "a/b", "0/0"] {
             assert!(
-                A::parse_from(["x", "--shard", bad]).g.shard().is_err(),
+                GridArgs::parse_from(["x", "--shard", bad]).shard().is_err(),
                 "{bad}"
             );
         }
-        let spec = A::parse_from(["x", "--methods", "girl,dreamer", "--seeds", "3"])
-            .g
+        let spec = GridArgs::parse_from(["x", "--methods", "girl,dreamer", "--seeds", "3"])
             .spec(&d)
             .unwrap();
         assert_eq!(spec.methods, vec![Preset::Girl, Preset::Dreamer]);
         assert_eq!(spec.seeds, vec![0, 1, 2]);
         assert_eq!(spec.cells().len(), 6);
-        assert!(A::parse_from(["x", "--methods", "girl,girl"])
-            .g
+        assert!(GridArgs::parse_from(["x", "--methods", "girl,girl"])
             .spec(&d)
             .is_err());
-        assert!(A::parse_from(["x", "--eval-episodes", "0"])
-            .g
+        assert!(GridArgs::parse_from(["x", "--eval-episodes", "0"])
             .spec(&d)
             .is_err());
     }

@@ -144,21 +144,14 @@ fn frozen_backbone_features_are_cached_once_per_step() {
             ..Default::default()
         })
         .unwrap();
-    let diff = (cached - &fresh)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap();
-    let scale = fresh
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap();
+    let max_abs = |t: candle_core::Tensor| {
+        t.abs()
+            .and_then(|t| t.max_all())
+            .and_then(|t| t.to_scalar::<f32>())
+            .unwrap()
+    };
+    let diff = max_abs((cached - &fresh).unwrap());
+    let scale = max_abs(fresh);
     assert!(
         scale > 0.0 && diff <= 1e-5 * scale,
         "stored features differ by {diff}"
@@ -170,15 +163,7 @@ fn frozen_backbone_features_are_cached_once_per_step() {
             ..Default::default()
         })
         .unwrap();
-    let from_cache = g.ground(&input).unwrap();
-    let d = (from_pixels - from_cache)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap();
+    let d = max_abs((from_pixels - g.ground(&input).unwrap()).unwrap());
     assert!(d <= 1e-4, "grounding from the cache differs by {d}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -9,7 +9,6 @@
 //! trust region, [`MeanReturn`], [`LineEnv`]) and a conformance check in [`testing`].
 
 pub mod alloc;
-pub mod runtime;
 mod drift;
 mod env;
 mod error;
@@ -20,6 +19,7 @@ mod mixture;
 pub mod nn;
 mod noise;
 mod prior;
+pub mod runtime;
 mod space;
 pub mod testing;
 mod trust;
