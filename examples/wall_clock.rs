@@ -17,7 +17,8 @@
 //!   for state observations; for pixels W_proj + LN on cached DINOv2 features;
 //! - DINOv2 inference (pixels): the frozen ViT-B/14 (random weights: the time does not depend
 //!   on them) on the env steps one update pays for (cached, the trainer's way) and on all B·T
-//!   frames of a batch (uncached, the paper's accounting); the distilled student on B·T frames.
+//!   frames of a batch (uncached, the paper's accounting); the distilled student on B·T frames
+//!   (`--frames-sample N` times both on N frames and scales to B·T).
 //!
 //! With `--obs pixels` the GIRL variant needs DINOv2 weights for its grounder's projection;
 //! without `--dinov2-weights` the tiny test fixture is used (its CLS width is 32, not 768:
@@ -65,6 +66,10 @@ struct Args {
     /// DINOv2 weights for the pixel GIRL variant (default: the tiny test fixture).
     #[arg(long)]
     dinov2_weights: Option<PathBuf>,
+    /// Frames of the uncached DINOv2 and student timings (scaled to B·T: both are linear in
+    /// the frame count); default all B·T.
+    #[arg(long)]
+    frames_sample: Option<usize>,
 }
 
 /// Mean and standard deviation of one variant's update times, ms.
@@ -75,8 +80,11 @@ struct Timing {
 }
 
 fn time_variant(a: &Args, preset: Preset, sets: &[&str]) -> Result<Timing> {
+    // episodes as long as one update's collection, so that the run (which ends at an episode
+    // end) stops right after the timed updates
     let opts = EnvOptions {
         obs: a.obs.into(),
+        max_episode_steps: Some(4),
         ..EnvOptions::default()
     };
     let weights = a.dinov2_weights.clone().or_else(|| {
@@ -92,6 +100,7 @@ fn time_variant(a: &Args, preset: Preset, sets: &[&str]) -> Result<Timing> {
     if let Some(t) = a.seq {
         cfg.seq = t;
     }
+    cfg.env_steps_per_update = 4;
     let updates = (a.warmup + a.iters) as u64;
     cfg.prefill = 300.max(cfg.seq as u64 + 1);
     cfg.steps = cfg.prefill + updates * cfg.env_steps_per_update;
@@ -205,17 +214,20 @@ fn main() -> Result<()> {
             g.features(&few)?;
             Ok(())
         })?;
-        let all = frames(b * t)?;
-        let uncached = time_ms(1, || {
-            g.features(&all)?;
-            Ok(())
-        })?;
+        let sample = a.frames_sample.unwrap_or(b * t).clamp(1, b * t);
+        let scale = (b * t) as f64 / sample as f64;
+        let all = frames(sample)?;
+        let uncached = scale
+            * time_ms(1, || {
+                g.features(&all)?;
+                Ok(())
+            })?;
         let student = StudentCnn::new(&StudentConfig::paper(), &dev)?;
-        let x = frames(b * t)?;
-        let student_ms = time_ms(1, || {
-            student.forward(&x)?;
-            Ok(())
-        })?;
+        let student_ms = scale
+            * time_ms(1, || {
+                student.forward(&all)?;
+                Ok(())
+            })?;
         dinov2 = Some((per_update, cached, uncached, student_ms));
     }
 
