@@ -597,16 +597,8 @@ impl Trainer {
             state: flat(o.state)?,
             ..ObsBatch::default()
         };
-        let f = g.features(&batch)?.flatten_all()?.to_vec1::<f32>()?;
-        if f.len() != layout.feature_dim {
-            return Err(TraitsError::shape(
-                "grounder features",
-                vec![1, layout.feature_dim],
-                vec![f.len()],
-            )
-            .into());
-        }
-        Ok(Some(f))
+        // the replay's push checks the row's length against the layout
+        Ok(Some(g.features(&batch)?.flatten_all()?.to_vec1::<f32>()?))
     }
 
     fn train_episode(&mut self, bar: &indicatif::ProgressBar) -> Result<f64> {
