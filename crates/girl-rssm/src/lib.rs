@@ -38,6 +38,8 @@
 
 pub mod config;
 pub mod conv;
+mod cpu;
+mod dense;
 mod error;
 pub mod flops;
 mod io;
@@ -45,6 +47,7 @@ mod loss;
 mod model;
 mod params;
 mod prior;
+mod recur;
 mod rollout;
 mod train;
 

@@ -89,6 +89,15 @@ impl Posterior {
     }
 }
 
+/// Which implementation of the GRU + posterior recurrence [`Rssm::observe`] runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum RollPath {
+    /// One fused op with a hand-written backward ([`crate::recur`]); CPU only.
+    Fused,
+    /// A loop of candle ops (any device).
+    Ops,
+}
+
 /// The grounded RSSM world model. Weights live in named [`Var`]s (see [`ParamGroup`]).
 pub struct Rssm {
     pub(crate) cfg: RssmConfig,
@@ -391,9 +400,31 @@ impl Rssm {
         embed: &Tensor,
         actions: &Tensor,
         is_first: &Tensor,
-        (b, t): (usize, usize),
+        bt: (usize, usize),
         noise: &mut Noise,
     ) -> Result<Posterior> {
+        let path = if self.device.is_cpu() {
+            RollPath::Fused
+        } else {
+            RollPath::Ops
+        };
+        self.observe_embedded_with(embed, actions, is_first, bt, noise, path)
+    }
+
+    /// [`Rssm::observe_embedded`] through the chosen implementation of the recurrence (both
+    /// draw the same noise and compute the same function; the tests compare them).
+    pub(crate) fn observe_embedded_with(
+        &self,
+        embed: &Tensor,
+        actions: &Tensor,
+        is_first: &Tensor,
+        (b, t): (usize, usize),
+        noise: &mut Noise,
+        path: RollPath,
+    ) -> Result<Posterior> {
+        if path == RollPath::Fused {
+            return self.observe_fused(embed, actions, is_first, (b, t), noise);
+        }
         let d = self.cfg.stoch;
         // the embedding's share of the posterior's first layer, for every position at once
         let e_part = self
@@ -426,6 +457,60 @@ impl Rssm {
             h: Tensor::stack(&hs, 1)?,
             z: Tensor::stack(&zs, 1)?,
             dist: DiagGaussian::new(Tensor::stack(&means, 1)?, Tensor::stack(&stds, 1)?)?,
+        })
+    }
+
+    /// The recurrence as one fused CPU op ([`crate::recur`]); everything that does not depend on
+    /// the recurrence is computed here for all positions at once, with candle ops.
+    fn observe_fused(
+        &self,
+        embed: &Tensor,
+        actions: &Tensor,
+        is_first: &Tensor,
+        (b, t): (usize, usize),
+        noise: &mut Noise,
+    ) -> Result<Posterior> {
+        let c = &self.cfg;
+        let p = &self.params;
+        let (n, d, a_dim) = (c.deter, c.stoch, c.action_dim);
+        let keep = is_first.affine(-1.0, 1.0)?.unsqueeze(2)?; // [B, T, 1]
+        let eps = noise.randn((b, t, d), DType::F32, &self.device)?;
+        let zeros = |len: usize| Tensor::zeros(len, DType::F32, &self.device);
+        let bias = |l: &crate::params::Linear, len: usize| match &l.b {
+            Some(b) => Ok(b.clone()),
+            None => zeros(len),
+        };
+        let weights = Tensor::cat(
+            &[
+                p.gru.w.flatten_all()?,
+                bias(&p.gru, 3 * n)?,
+                p.post_h.w.flatten_all()?,
+                bias(&p.post_h, c.hidden)?,
+                p.post_out.w.flatten_all()?,
+                bias(&p.post_out, 2 * d)?,
+            ],
+            0,
+        )?;
+        // the embedding's share of the posterior's first layer, for every position at once
+        let embed_term = p.post_e.fwd(embed)?.reshape((b, t, c.hidden))?;
+        let data = Tensor::cat(&[eps, keep, actions.clone()], 2)?.contiguous()?;
+        let dims = crate::recur::Dims {
+            b,
+            t,
+            n,
+            d,
+            a: a_dim,
+            hid: c.hidden,
+        };
+        let out = weights.apply_op3(
+            &embed_term.contiguous()?,
+            &data,
+            crate::recur::PosteriorRoll::new(dims, c.min_std),
+        )?;
+        Ok(Posterior {
+            h: out.narrow(2, 0, n)?,
+            z: out.narrow(2, n, d)?,
+            dist: DiagGaussian::new(out.narrow(2, n + d, d)?, out.narrow(2, n + 2 * d, d)?)?,
         })
     }
 

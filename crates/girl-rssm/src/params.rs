@@ -7,6 +7,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use girl_traits::Noise;
 use serde::{Deserialize, Serialize};
 
+use crate::dense::{dense, DenseAct};
 use crate::error::Result;
 use crate::RssmConfig;
 
@@ -143,11 +144,12 @@ impl Linear {
 
     /// `x` `[N, in]` → `[N, out]`.
     pub fn fwd(&self, x: &Tensor) -> Result<Tensor> {
-        let y = x.matmul(&self.w)?;
-        Ok(match &self.b {
-            Some(b) => y.broadcast_add(b)?,
-            None => y,
-        })
+        self.fwd_act(x, DenseAct::Identity)
+    }
+
+    /// `act(x·W + b)`, one fused op on CPU ([`crate::dense`]).
+    pub fn fwd_act(&self, x: &Tensor, act: DenseAct) -> Result<Tensor> {
+        Ok(dense(x, &self.w, self.b.as_ref(), act)?)
     }
 }
 
@@ -159,11 +161,11 @@ pub(crate) enum Act {
 }
 
 impl Act {
-    pub fn apply(self, x: &Tensor) -> Result<Tensor> {
-        Ok(match self {
-            Act::Elu => x.elu(1.0)?,
-            Act::Relu => x.relu()?,
-        })
+    fn dense(self) -> DenseAct {
+        match self {
+            Act::Elu => DenseAct::Elu,
+            Act::Relu => DenseAct::Relu,
+        }
     }
 }
 
@@ -185,7 +187,7 @@ impl Mlp2 {
     }
 
     pub fn fwd(&self, x: &Tensor) -> Result<Tensor> {
-        self.l2.fwd(&self.act.apply(&self.l1.fwd(x)?)?)
+        self.l2.fwd(&self.l1.fwd_act(x, self.act.dense())?)
     }
 }
 

@@ -3,9 +3,9 @@
 //! (stacked columns), the second layers one batched matmul over the member dimension.
 
 use candle_core::{Tensor, D};
-use candle_nn::ops::sigmoid;
 use girl_traits::{DiagGaussian, Prior};
 
+use crate::dense::DenseAct;
 use crate::error::{shape, Result};
 use crate::model::std_from_raw;
 use crate::params::PriorParams;
@@ -53,13 +53,14 @@ impl EnsemblePrior {
         // [N, K·hid] → [K, N, hid]
         let hidden = p
             .base1
-            .fwd(h)?
-            .elu(1.0)?
+            .fwd_act(h, DenseAct::Elu)?
             .reshape((n, k, hid))?
             .transpose(0, 1)?
             .contiguous()?;
         let raw = hidden.matmul(&p.base2_w)?.broadcast_add(&p.base2_b)?; // [K, N, 2d]
-        let gate = sigmoid(&p.gate_c.fwd(c)?)?
+        let gate = p
+            .gate_c
+            .fwd_act(c, DenseAct::Sigmoid)?
             .reshape((n, k, dg))?
             .transpose(0, 1)?
             .contiguous()?;

@@ -1,0 +1,182 @@
+//! CPU building blocks of the fused ops ([`crate::recur`], [`crate::dense`]): a strided GEMM on
+//! the `gemm` crate (the kernels behind candle's CPU matmul), branch-free activations that
+//! vectorise, and slice helpers.
+
+use candle_core::{CpuStorage, Layout};
+
+/// A row-major or strided matrix view of a slice: element (i, j) is `data[i·rs + j·cs]`.
+#[derive(Clone, Copy)]
+pub(crate) struct Mat<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    rs: usize,
+    cs: usize,
+}
+
+impl<'a> Mat<'a> {
+    pub(crate) fn new(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Self {
+            data,
+            rows,
+            cols,
+            rs: cols,
+            cs: 1,
+        }
+    }
+
+    pub(crate) fn t(self) -> Self {
+        Self {
+            data: self.data,
+            rows: self.cols,
+            cols: self.rows,
+            rs: self.cs,
+            cs: self.rs,
+        }
+    }
+
+    fn in_bounds(&self) -> bool {
+        self.rows == 0
+            || self.cols == 0
+            || (self.rows - 1) * self.rs + (self.cols - 1) * self.cs < self.data.len()
+    }
+}
+
+/// `dst [m, n] (+)= lhs [m, k] · rhs [k, n]`, `dst` row-major with row stride `n`.
+pub(crate) fn gemm(
+    dst: &mut [f32],
+    lhs: Mat<'_>,
+    rhs: Mat<'_>,
+    accumulate: bool,
+) -> candle_core::Result<()> {
+    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
+    if rhs.rows != k || !lhs.in_bounds() || !rhs.in_bounds() || dst.len() < m * n {
+        candle_core::bail!(
+            "fused op: GEMM operands out of bounds ({m}×{k} · {}×{n})",
+            rhs.rows
+        )
+    }
+    if m == 0 || n == 0 {
+        return Ok(());
+    }
+    if k == 0 {
+        if !accumulate {
+            dst[..m * n].fill(0.0);
+        }
+        return Ok(());
+    }
+    let threads = candle_core::utils::get_num_threads();
+    let par = if threads > 1 && m * n * k >= 1 << 25 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the checks above keep every element the kernel reads inside `lhs.data` and
+    // `rhs.data` and every element it writes inside `dst[..m·n]`; `dst` is borrowed mutably,
+    // so it aliases neither operand.
+    #[allow(unsafe_code)]
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            lhs.data.as_ptr(),
+            lhs.cs as isize,
+            lhs.rs as isize,
+            rhs.data.as_ptr(),
+            rhs.cs as isize,
+            rhs.rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        )
+    }
+    Ok(())
+}
+
+/// `eˣ` for `x` in about `[−87, 88]` (clamped outside), branch-free so that loops over slices
+/// vectorise: `2^k · p(r)` with `k = round(x / ln 2)`, `r = x − k ln 2` and a degree-6 Taylor
+/// polynomial on `|r| ≤ ln 2 / 2` (relative error below 2·10⁻⁷; libm's `expf` is a call per
+/// element and made the gate loop of the roll 40 % of its forward time).
+#[inline(always)]
+pub(crate) fn exp(x: f32) -> f32 {
+    const MAGIC: f32 = 12_582_912.0; // 1.5·2²³: adding it rounds to an integer
+    let x = x.clamp(-87.0, 88.0);
+    let t = x * std::f32::consts::LOG2_E + MAGIC;
+    let k = t - MAGIC;
+    let ki = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
+    let r = x - k * 0.693_145_75 - k * 1.428_606_8e-6;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    p * f32::from_bits(((ki + 127) as u32) << 23)
+}
+
+#[inline(always)]
+pub(crate) fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + exp(-x))
+}
+
+/// `tanh x = 2 σ(2x) − 1` (absolute error about 10⁻⁷).
+#[inline(always)]
+pub(crate) fn tanh(x: f32) -> f32 {
+    2.0 * sigmoid(2.0 * x) - 1.0
+}
+
+/// ELU with α = 1.
+#[inline(always)]
+pub(crate) fn elu(x: f32) -> f32 {
+    if x > 0.0 {
+        x
+    } else {
+        exp(x) - 1.0
+    }
+}
+
+/// The transpose of a row-major `[rows, cols]` matrix.
+pub(crate) fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut out = vec![0.0; rows * cols];
+    for i in 0..rows {
+        for j in 0..cols {
+            out[j * rows + i] = m[i * cols + j];
+        }
+    }
+    out
+}
+
+/// `acc[j] += Σ_i m[i, j]` for a row-major `m` with `acc.len()` columns.
+pub(crate) fn col_sums(acc: &mut [f32], m: &[f32]) {
+    for row in m.chunks_exact(acc.len()) {
+        for (s, v) in acc.iter_mut().zip(row) {
+            *s += v;
+        }
+    }
+}
+
+/// The contiguous `f32` data of a custom op's input, checked to hold `len` elements.
+pub(crate) fn slice<'a>(
+    s: &'a CpuStorage,
+    l: &Layout,
+    what: &str,
+    len: usize,
+) -> candle_core::Result<&'a [f32]> {
+    let Some((a, b)) = l.contiguous_offsets() else {
+        candle_core::bail!("fused op: {what} must be contiguous")
+    };
+    let data = &s.as_slice::<f32>()?[a..b];
+    if data.len() != len {
+        candle_core::bail!(
+            "fused op: {what} has {} elements, expected {len}",
+            data.len()
+        )
+    }
+    Ok(data)
+}

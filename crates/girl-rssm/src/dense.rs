@@ -1,0 +1,376 @@
+//! A dense layer `y = act(x·W + b)` as one fused CPU op with its own backward pass.
+//!
+//! With candle ops a layer is three graph nodes (matmul, broadcast bias add, activation), and
+//! the backward pass of each allocates, zero-fills and adds a gradient buffer of the layer's
+//! full output size; the bias gradient is a strided column reduction and the ELU's backward
+//! alone is half a dozen element-wise ops. Here the forward pass is one GEMM accumulating onto
+//! the bias rows and one activation pass; the backward pass one pass for `dy ⊙ act′(y)` (read
+//! from the output, nothing else is kept), two GEMMs and a column sum. The unit tests check
+//! values and gradients against the candle-op layer. Other devices use candle's ops.
+
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Storage, Tensor};
+use rayon::prelude::*;
+
+use crate::cpu::{elu, gemm, sigmoid, slice, Mat};
+
+/// The activation a [`Dense`] layer applies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum DenseAct {
+    /// None (a linear layer).
+    Identity,
+    /// ELU with α = 1.
+    Elu,
+    /// ReLU.
+    Relu,
+    /// The logistic sigmoid.
+    Sigmoid,
+}
+
+impl DenseAct {
+    #[inline(always)]
+    fn apply(self, v: f32) -> f32 {
+        match self {
+            Self::Identity => v,
+            Self::Elu => elu(v),
+            Self::Relu => v.max(0.0),
+            Self::Sigmoid => sigmoid(v),
+        }
+    }
+
+    /// `act′` from the output `y = act(v)`.
+    #[inline(always)]
+    fn slope(self, y: f32) -> f32 {
+        match self {
+            Self::Identity => 1.0,
+            Self::Elu => {
+                if y > 0.0 {
+                    1.0
+                } else {
+                    y + 1.0
+                }
+            }
+            Self::Relu => {
+                if y > 0.0 {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            Self::Sigmoid => y * (1.0 - y),
+        }
+    }
+}
+
+/// Element-wise passes over at least this many values are split over rayon's threads.
+const PAR_MIN: usize = 1 << 16;
+
+/// The fused layer: `x` `[N, in]` × `W` `[in, out]` (× `b` `[out]`) → `[N, out]`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Dense {
+    pub act: DenseAct,
+}
+
+/// Runs `f` on the contiguous CPU data of `t` (borrowed when `t` is contiguous, else copied).
+fn with_data<R>(
+    t: &Tensor,
+    f: impl FnOnce(&[f32]) -> candle_core::Result<R>,
+) -> candle_core::Result<R> {
+    let (storage, layout) = t.storage_and_layout();
+    if let (Storage::Cpu(cpu), Some((a, b))) = (&*storage, layout.contiguous_offsets()) {
+        return f(&cpu.as_slice::<f32>()?[a..b]);
+    }
+    drop(storage);
+    let v = t.flatten_all()?.to_vec1::<f32>()?;
+    f(&v)
+}
+
+impl Dense {
+    fn dims(
+        &self,
+        lx: &Layout,
+        lw: &Layout,
+        lb: Option<&Layout>,
+    ) -> candle_core::Result<(usize, usize, usize)> {
+        let (&[n, k], &[k2, m]) = (lx.dims(), lw.dims()) else {
+            candle_core::bail!(
+                "dense: expected x [N, in] and W [in, out], got {:?} and {:?}",
+                lx.dims(),
+                lw.dims()
+            )
+        };
+        if k != k2 || lb.is_some_and(|l| l.dims() != [m]) {
+            candle_core::bail!(
+                "dense: x {:?}, W {:?} and b {:?} do not fit",
+                lx.dims(),
+                lw.dims(),
+                lb.map(|l| l.dims())
+            )
+        }
+        Ok((n, k, m))
+    }
+
+    fn forward(
+        &self,
+        x: &[f32],
+        w: &[f32],
+        b: Option<&[f32]>,
+        (n, k, m): (usize, usize, usize),
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let mut y = vec![0.0f32; n * m];
+        if let Some(b) = b {
+            for row in y.chunks_exact_mut(m) {
+                row.copy_from_slice(b);
+            }
+        }
+        gemm(&mut y, Mat::new(x, n, k), Mat::new(w, k, m), true)?;
+        if self.act != DenseAct::Identity {
+            let act = self.act;
+            y.par_chunks_mut(PAR_MIN)
+                .for_each(|c| c.iter_mut().for_each(|v| *v = act.apply(*v)));
+        }
+        Ok((CpuStorage::F32(y), Shape::from((n, m))))
+    }
+
+    fn backward(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        with_bias: bool,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Tensor, Option<Tensor>)> {
+        let (n, k) = x.dims2()?;
+        let m = w.dim(1)?;
+        let act = self.act;
+        // dv = dy ⊙ act′(y)
+        let dv = with_data(grad, |g| {
+            if act == DenseAct::Identity {
+                return Ok(g.to_vec());
+            }
+            with_data(res, |y| {
+                let mut dv = g.to_vec();
+                dv.par_chunks_mut(PAR_MIN)
+                    .zip(y.par_chunks(PAR_MIN))
+                    .for_each(|(d, y)| {
+                        for (d, &y) in d.iter_mut().zip(y) {
+                            *d *= act.slope(y);
+                        }
+                    });
+                Ok(dv)
+            })
+        })?;
+        let dev = x.device();
+        let dx = if x.track_op() {
+            let mut dx = vec![0.0f32; n * k];
+            with_data(w, |w| {
+                gemm(&mut dx, Mat::new(&dv, n, m), Mat::new(w, k, m).t(), false)
+            })?;
+            Some(Tensor::from_vec(dx, (n, k), dev)?)
+        } else {
+            None
+        };
+        let mut dw = vec![0.0f32; k * m];
+        with_data(x, |x| {
+            gemm(&mut dw, Mat::new(x, n, k).t(), Mat::new(&dv, n, m), false)
+        })?;
+        let db = if with_bias {
+            let rows = (PAR_MIN / m.max(1)).max(1);
+            let db = dv
+                .par_chunks(rows * m.max(1))
+                .map(|c| {
+                    let mut acc = vec![0.0f32; m];
+                    crate::cpu::col_sums(&mut acc, c);
+                    acc
+                })
+                .reduce(
+                    || vec![0.0f32; m],
+                    |mut a, b| {
+                        a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+                        a
+                    },
+                );
+            Some(Tensor::from_vec(db, m, dev)?)
+        } else {
+            None
+        };
+        Ok((dx, Tensor::from_vec(dw, (k, m), dev)?, db))
+    }
+}
+
+impl CustomOp2 for Dense {
+    fn name(&self) -> &'static str {
+        "dense"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (n, k, m) = self.dims(l1, l2, None)?;
+        let x = slice(s1, l1, "dense input", n * k)?;
+        let w = slice(s2, l2, "dense weight", k * m)?;
+        self.forward(x, w, None, (n, k, m))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, _) = self.backward(x, w, false, res, grad)?;
+        Ok((dx, Some(dw)))
+    }
+}
+
+impl CustomOp3 for Dense {
+    fn name(&self) -> &'static str {
+        "dense"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (n, k, m) = self.dims(l1, l2, Some(l3))?;
+        let x = slice(s1, l1, "dense input", n * k)?;
+        let w = slice(s2, l2, "dense weight", k * m)?;
+        let b = slice(s3, l3, "dense bias", m)?;
+        self.forward(x, w, Some(b), (n, k, m))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (dx, dw, db) = self.backward(x, w, true, res, grad)?;
+        Ok((dx, Some(dw), db))
+    }
+}
+
+/// `act(x·W + b)` for `x` `[N, in]`: the fused op on CPU, candle's ops elsewhere.
+pub(crate) fn dense(
+    x: &Tensor,
+    w: &Tensor,
+    b: Option<&Tensor>,
+    act: DenseAct,
+) -> candle_core::Result<Tensor> {
+    if x.device().is_cpu() && x.rank() == 2 && x.dtype() == candle_core::DType::F32 {
+        let x = x.contiguous()?;
+        let w = w.contiguous()?;
+        let op = Dense { act };
+        return match b {
+            Some(b) => x.apply_op3(&w, &b.contiguous()?, op),
+            None => x.apply_op2(&w, op),
+        };
+    }
+    dense_ops(x, w, b, act)
+}
+
+/// The same layer in candle ops (any device; the reference the tests compare against).
+pub(crate) fn dense_ops(
+    x: &Tensor,
+    w: &Tensor,
+    b: Option<&Tensor>,
+    act: DenseAct,
+) -> candle_core::Result<Tensor> {
+    let mut y = x.matmul(w)?;
+    if let Some(b) = b {
+        y = y.broadcast_add(b)?;
+    }
+    match act {
+        DenseAct::Identity => Ok(y),
+        DenseAct::Elu => y.elu(1.0),
+        DenseAct::Relu => y.relu(),
+        DenseAct::Sigmoid => candle_nn::ops::sigmoid(&y),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device, Var};
+    use girl_traits::Noise;
+
+    fn max_err(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
+    /// Every activation, with and without bias, against candle's ops: values and the gradients
+    /// of x, W and b.
+    #[test]
+    fn fused_dense_matches_candle_ops() {
+        let dev = Device::Cpu;
+        let mut noise = Noise::new(5);
+        // big enough that the element-wise passes split over threads
+        let (n, k, m) = (300, 17, 301);
+        let x = Var::from_tensor(&noise.randn((n, k), DType::F32, &dev).unwrap()).unwrap();
+        let w = Var::from_tensor(&noise.randn((k, m), DType::F32, &dev).unwrap()).unwrap();
+        let b = Var::from_tensor(&noise.randn(m, DType::F32, &dev).unwrap()).unwrap();
+        let r = noise.randn((n, m), DType::F32, &dev).unwrap();
+        for act in [
+            DenseAct::Identity,
+            DenseAct::Elu,
+            DenseAct::Relu,
+            DenseAct::Sigmoid,
+        ] {
+            for bias in [false, true] {
+                let bb = bias.then(|| b.as_tensor());
+                let yf = dense(x.as_tensor(), w.as_tensor(), bb, act).unwrap();
+                let yo = dense_ops(x.as_tensor(), w.as_tensor(), bb, act).unwrap();
+                assert!(max_err(&yf, &yo) < 1e-4, "{act:?} {bias}: values");
+                let gf = (&yf * &r).unwrap().sum_all().unwrap().backward().unwrap();
+                let go = (&yo * &r).unwrap().sum_all().unwrap().backward().unwrap();
+                let mut vars = vec![&x, &w];
+                if bias {
+                    vars.push(&b);
+                }
+                for v in vars {
+                    let (a, o) = (
+                        gf.get(v.as_tensor()).unwrap(),
+                        go.get(v.as_tensor()).unwrap(),
+                    );
+                    let scale = max_err(o, &o.zeros_like().unwrap()).max(1e-3);
+                    let e = max_err(a, o) / scale;
+                    assert!(e < 1e-4, "{act:?} bias {bias}: gradient error {e}");
+                }
+                assert_eq!(gf.get(b.as_tensor()).is_some(), bias);
+            }
+        }
+    }
+
+    /// No gradient is computed for an input that does not need one.
+    #[test]
+    fn constant_input_gets_no_gradient() {
+        let dev = Device::Cpu;
+        let x = Tensor::ones((4, 3), DType::F32, &dev).unwrap();
+        let w = Var::ones((3, 2), DType::F32, &dev).unwrap();
+        let y = dense(&x, w.as_tensor(), None, DenseAct::Elu).unwrap();
+        let g = y.sum_all().unwrap().backward().unwrap();
+        assert!(g.get(&x).is_none());
+        let gw = g.get(w.as_tensor()).unwrap().to_vec2::<f32>().unwrap();
+        assert_eq!(gw, vec![vec![4.0, 4.0]; 3]);
+    }
+}
