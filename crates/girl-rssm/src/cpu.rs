@@ -131,15 +131,57 @@ pub(crate) fn tanh(x: f32) -> f32 {
     2.0 * sigmoid(2.0 * x) - 1.0
 }
 
-/// ELU with α = 1.
+/// ELU with α = 1, branch-free (`max(x, 0) + e^{min(x, 0)} − 1`): a branch on the sign
+/// mispredicts on half the elements of a layer and keeps the loop from vectorising.
 #[inline(always)]
 pub(crate) fn elu(x: f32) -> f32 {
-    if x > 0.0 {
-        x
-    } else {
-        exp(x) - 1.0
-    }
+    x.max(0.0) + (exp(x.min(0.0)) - 1.0)
 }
+
+/// `elu′` from the output `y = elu(x)`: 1 for `y > 0`, else `y + 1` (which is ≤ 1).
+#[inline(always)]
+pub(crate) fn elu_slope(y: f32) -> f32 {
+    (y + 1.0).min(1.0)
+}
+
+/// Defines `fn name(args)` whose body is compiled three times — for AVX-512, for AVX2 + FMA
+/// and for the baseline — and picks the widest the CPU has at run time. The workspace builds
+/// for baseline x86-64, where the element-wise loops of the fused ops get 4-wide SSE2 code;
+/// no floating-point contraction is enabled, so the three give the same bits.
+macro_rules! simd_fn {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) {
+            #[inline(always)]
+            fn body($($arg: $ty),*) $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                fn v4($($arg: $ty),*) {
+                    body($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                fn v3($($arg: $ty),*) {
+                    body($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has every feature `v4` is compiled for.
+                    #[allow(unsafe_code)]
+                    return unsafe { v4($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU has every feature `v3` is compiled for.
+                    #[allow(unsafe_code)]
+                    return unsafe { v3($($arg),*) };
+                }
+            }
+            body($($arg),*)
+        }
+    };
+}
+pub(crate) use simd_fn;
 
 /// The transpose of a row-major `[rows, cols]` matrix.
 pub(crate) fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {

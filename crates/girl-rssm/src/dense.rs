@@ -11,7 +11,7 @@
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Storage, Tensor};
 use rayon::prelude::*;
 
-use crate::cpu::{elu, gemm, sigmoid, slice, Mat};
+use crate::cpu::{elu, elu_slope, gemm, sigmoid, simd_fn, slice, Mat};
 
 /// The activation a [`Dense`] layer applies.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -26,37 +26,27 @@ pub(crate) enum DenseAct {
     Sigmoid,
 }
 
-impl DenseAct {
-    #[inline(always)]
-    fn apply(self, v: f32) -> f32 {
-        match self {
-            Self::Identity => v,
-            Self::Elu => elu(v),
-            Self::Relu => v.max(0.0),
-            Self::Sigmoid => sigmoid(v),
+simd_fn! {
+    /// `v ← act(v)`.
+    fn activate(act: DenseAct, v: &mut [f32]) {
+        match act {
+            DenseAct::Identity => {}
+            DenseAct::Elu => v.iter_mut().for_each(|x| *x = elu(*x)),
+            DenseAct::Relu => v.iter_mut().for_each(|x| *x = x.max(0.0)),
+            DenseAct::Sigmoid => v.iter_mut().for_each(|x| *x = sigmoid(*x)),
         }
     }
+}
 
-    /// `act′` from the output `y = act(v)`.
-    #[inline(always)]
-    fn slope(self, y: f32) -> f32 {
-        match self {
-            Self::Identity => 1.0,
-            Self::Elu => {
-                if y > 0.0 {
-                    1.0
-                } else {
-                    y + 1.0
-                }
-            }
-            Self::Relu => {
-                if y > 0.0 {
-                    1.0
-                } else {
-                    0.0
-                }
-            }
-            Self::Sigmoid => y * (1.0 - y),
+simd_fn! {
+    /// `g ← g ⊙ act′`, with `act′` read from the layer's output `y`.
+    fn times_slope(act: DenseAct, g: &mut [f32], y: &[f32]) {
+        let it = g.iter_mut().zip(y);
+        match act {
+            DenseAct::Identity => {}
+            DenseAct::Elu => it.for_each(|(g, &y)| *g *= elu_slope(y)),
+            DenseAct::Relu => it.for_each(|(g, &y)| *g = if y > 0.0 { *g } else { 0.0 }),
+            DenseAct::Sigmoid => it.for_each(|(g, &y)| *g *= y * (1.0 - y)),
         }
     }
 }
@@ -125,8 +115,7 @@ impl Dense {
         gemm(&mut y, Mat::new(x, n, k), Mat::new(w, k, m), true)?;
         if self.act != DenseAct::Identity {
             let act = self.act;
-            y.par_chunks_mut(PAR_MIN)
-                .for_each(|c| c.iter_mut().for_each(|v| *v = act.apply(*v)));
+            y.par_chunks_mut(PAR_MIN).for_each(|c| activate(act, c));
         }
         Ok((CpuStorage::F32(y), Shape::from((n, m))))
     }
@@ -151,11 +140,7 @@ impl Dense {
                 let mut dv = g.to_vec();
                 dv.par_chunks_mut(PAR_MIN)
                     .zip(y.par_chunks(PAR_MIN))
-                    .for_each(|(d, y)| {
-                        for (d, &y) in d.iter_mut().zip(y) {
-                            *d *= act.slope(y);
-                        }
-                    });
+                    .for_each(|(d, y)| times_slope(act, d, y));
                 Ok(dv)
             })
         })?;

@@ -33,7 +33,75 @@ use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
-use crate::cpu::{col_sums, elu, gemm, sigmoid, slice, tanh, transpose, Mat};
+use crate::cpu::{col_sums, elu, elu_slope, gemm, sigmoid, simd_fn, slice, tanh, transpose, Mat};
+
+simd_fn! {
+    /// One row of the GRU cell: gates from the pre-activations `g = [g_r | g_c | g_u]` and
+    /// the masked previous state `hm`; writes `r, g_c, ĥ, u` and `h`.
+    fn gru_cell(
+        g: &[f32],
+        hm: &[f32],
+        r: &mut [f32],
+        gc: &mut [f32],
+        cand: &mut [f32],
+        u: &mut [f32],
+        h: &mut [f32],
+    ) {
+        let n = h.len();
+        let (g_r, g_c, g_u) = (&g[..n], &g[n..2 * n], &g[2 * n..3 * n]);
+        let (hm, r, gc, cand, u) = (&hm[..n], &mut r[..n], &mut gc[..n], &mut cand[..n], &mut u[..n]);
+        for j in 0..n {
+            let rj = sigmoid(g_r[j]);
+            let cj = tanh(rj * g_c[j]);
+            let uj = sigmoid(g_u[j] - 1.0);
+            r[j] = rj;
+            gc[j] = g_c[j];
+            cand[j] = cj;
+            u[j] = uj;
+            h[j] = hm[j] + uj * (cj - hm[j]);
+        }
+    }
+}
+
+simd_fn! {
+    /// The backward pass of one row of [`gru_cell`]: from `dh` and the saved
+    /// `[r, g_c, ĥ, u, hm, dh]`, the gradients of the three pre-activations and of `hm`
+    /// through the direct path `h = hm (1 − u) + u ĥ` (the path through `x·W` is added by the
+    /// caller).
+    fn gru_cell_bwd(
+        saved: [&[f32]; 6],
+        dg_r: &mut [f32],
+        dg_c: &mut [f32],
+        dg_u: &mut [f32],
+        dhm: &mut [f32],
+    ) {
+        let n = dhm.len();
+        let [r, gc, cand, u, hm, dh] = saved.map(|v| &v[..n]);
+        let (dg_r, dg_c, dg_u) = (&mut dg_r[..n], &mut dg_c[..n], &mut dg_u[..n]);
+        for j in 0..n {
+            let g = dh[j];
+            let dpc = g * u[j] * (1.0 - cand[j] * cand[j]);
+            dg_r[j] = dpc * gc[j] * r[j] * (1.0 - r[j]);
+            dg_c[j] = dpc * r[j];
+            dg_u[j] = g * (cand[j] - hm[j]) * u[j] * (1.0 - u[j]);
+            dhm[j] = g * (1.0 - u[j]);
+        }
+    }
+}
+
+simd_fn! {
+    /// `v ← elu(v)`.
+    fn elu_in_place(v: &mut [f32]) {
+        v.iter_mut().for_each(|x| *x = elu(*x));
+    }
+}
+
+simd_fn! {
+    /// `g ← g ⊙ elu′`, read from the output `y`.
+    fn times_elu_slope(g: &mut [f32], y: &[f32]) {
+        g.iter_mut().zip(y).for_each(|(g, &y)| *g *= elu_slope(y));
+    }
+}
 
 /// The sizes of the recurrence.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -212,17 +280,7 @@ impl CustomOp3 for PosteriorRoll {
                     &mut us[o.clone()],
                     &mut h[o],
                 );
-                for j in 0..n {
-                    let rj = sigmoid(gr[j]);
-                    let gcj = gr[n + j];
-                    let cj = tanh(rj * gcj);
-                    let uj = sigmoid(gr[2 * n + j] - 1.0);
-                    r[j] = rj;
-                    gc[j] = gcj;
-                    cand[j] = cj;
-                    u[j] = uj;
-                    h[j] = hm[j] + uj * (cj - hm[j]);
-                }
+                gru_cell(gr, hm, r, gc, cand, u, h);
             }
             // q = elu(e_t·W_e + b_ph + h·W_ph)
             let q = &mut sv.q[ti * b * hid..(ti + 1) * b * hid];
@@ -238,9 +296,7 @@ impl CustomOp3 for PosteriorRoll {
                 w_ph,
                 true,
             )?;
-            for v in q.iter_mut() {
-                *v = elu(*v);
-            }
+            elu_in_place(q);
             // raw = b_po + q·W_po; μ, σ, z
             for rr in raw.chunks_exact_mut(2 * d) {
                 rr.copy_from_slice(b_po);
@@ -344,9 +400,7 @@ impl CustomOp3 for PosteriorRoll {
                 false,
             )?;
             let qs = &sv.q[ti * b * hid..(ti + 1) * b * hid];
-            for (g, &q) in dqs.iter_mut().zip(qs) {
-                *g *= if q > 0.0 { 1.0 } else { q + 1.0 };
-            }
+            times_elu_slope(dqs, qs);
             // dh = dout_h + dh_next + dq·W_phᵀ
             for bi in 0..b {
                 let go = &dout[(bi * t + ti) * ow..(bi * t + ti) * ow + n];
@@ -378,15 +432,7 @@ impl CustomOp3 for PosteriorRoll {
                 );
                 let (dgr_r, rest) = dgr.split_at_mut(n);
                 let (dgr_c, dgr_u) = rest.split_at_mut(n);
-                for j in 0..n {
-                    let g = dhb[j];
-                    let dpc = g * u[j] * (1.0 - cand[j] * cand[j]);
-                    dgr_r[j] = dpc * gc[j] * r[j] * (1.0 - r[j]);
-                    dgr_c[j] = dpc * r[j];
-                    dgr_u[j] = g * (cand[j] - hm[j]) * u[j] * (1.0 - u[j]);
-                    // the direct path h_t = x_h (1 − u) + …; the x·W path is added below
-                    dhn[j] = g * (1.0 - u[j]);
-                }
+                gru_cell_bwd([r, gc, cand, u, hm, dhb], dgr_r, dgr_c, dgr_u, dhn);
             }
             if ti == 0 {
                 break;
