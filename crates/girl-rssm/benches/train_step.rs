@@ -182,9 +182,12 @@ fn main() {
         // where one step's time goes: the loss's forward pass, backward, clipping + Adam
         let (mut fwd, mut bwd, mut opt) = (Vec::new(), Vec::new(), Vec::new());
         let vars = trainer.trainable().to_vec();
-        let mut adam =
-            <candle_nn::AdamW as candle_nn::Optimizer>::new(vars.clone(), Default::default())
-                .unwrap();
+        let named = vars
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (i.to_string(), v.clone()))
+            .collect();
+        let mut adam = girl_traits::nn::Adam::new(named, Default::default()).unwrap();
         for _ in 0..steps.min(2) {
             let t0 = Instant::now();
             let loss = model.loss(&data, &(), 0, &mut noise).unwrap();
@@ -192,7 +195,7 @@ fn main() {
             let mut grads = loss.total.backward().unwrap();
             let t2 = Instant::now();
             girl_traits::nn::clip_grad_norm(&mut grads, &vars, 100.0).unwrap();
-            candle_nn::Optimizer::step(&mut adam, &grads).unwrap();
+            adam.step(&grads).unwrap();
             let t3 = Instant::now();
             fwd.push((t1 - t0).as_secs_f64() * 1e3);
             bwd.push((t2 - t1).as_secs_f64() * 1e3);

@@ -1,7 +1,7 @@
 //! One world-model train step: forward (eq:full), backward, global-norm clipping, Adam.
 
 use candle_core::Var;
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use girl_traits::nn::{Adam, AdamParams};
 use girl_traits::{DriftStats, Noise, TrustRegion};
 
 use crate::error::Result;
@@ -22,10 +22,10 @@ pub struct StepOutput {
     pub grad_norm: f64,
 }
 
-/// Adam (AdamW with zero weight decay) over the model's non-frozen variables.
+/// Adam ([`girl_traits::nn::Adam`], no weight decay) over the model's non-frozen variables.
 pub struct Trainer {
     cfg: TrainConfig,
-    opt: AdamW,
+    opt: Adam,
     vars: Vec<Var>,
 }
 
@@ -42,20 +42,21 @@ impl Trainer {
     /// An optimiser for every variable of `model` outside `cfg.frozen`.
     pub fn new(model: &Rssm, cfg: TrainConfig) -> Result<Self> {
         cfg.validate()?;
-        let vars: Vec<Var> = model
+        let named: Vec<(String, Var)> = model
             .vars()
             .iter()
             .filter(|(name, _)| !cfg.frozen.iter().any(|g: &ParamGroup| g.contains(name)))
-            .map(|(_, v)| v.clone())
+            .map(|(name, v)| (name.clone(), v.clone()))
             .collect();
-        let params = ParamsAdamW {
+        let vars = named.iter().map(|(_, v)| v.clone()).collect();
+        let params = AdamParams {
             lr: cfg.lr,
             beta1: cfg.beta1,
             beta2: cfg.beta2,
             eps: cfg.eps,
             weight_decay: 0.0,
         };
-        let opt = AdamW::new(vars.clone(), params)?;
+        let opt = Adam::new(named, params)?;
         Ok(Self { cfg, opt, vars })
     }
 

@@ -36,11 +36,16 @@ pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Res
     let mut sq = 0.0f64;
     for v in vars {
         if let Some(g) = grads.get(v.as_tensor()) {
-            sq += g
-                .sqr()?
-                .sum_all()?
-                .to_dtype(candle_core::DType::F64)?
-                .to_scalar::<f64>()?;
+            sq += match cpu_f32(g, |x| {
+                x.iter().map(|&a| (a as f64) * (a as f64)).sum::<f64>()
+            })? {
+                Some(s) => s,
+                None => g
+                    .sqr()?
+                    .sum_all()?
+                    .to_dtype(candle_core::DType::F64)?
+                    .to_scalar::<f64>()?,
+            };
         }
     }
     let norm = sq.sqrt();
@@ -202,6 +207,14 @@ impl Adam {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
+            if let Some((theta, m, v)) =
+                fused_update(var.as_tensor(), g, &self.m[i], &self.v[i], &p, bc1, bc2)?
+            {
+                var.set(&theta)?;
+                self.m[i] = m;
+                self.v[i] = v;
+                continue;
+            }
             // detached: a gradient carries the op graph of the backward pass, and moments
             // built from it would keep every past step's graph alive (memory grows per step)
             let g = g.detach();
@@ -255,6 +268,75 @@ impl Adam {
         self.step = step as u64;
         Ok(())
     }
+}
+
+/// Runs `f` on the data of a contiguous `f32` CPU tensor; `None` for any other tensor.
+fn cpu_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<Option<R>> {
+    if t.dtype() != DType::F32 {
+        return Ok(None);
+    }
+    let (storage, layout) = t.storage_and_layout();
+    match (&*storage, layout.contiguous_offsets()) {
+        (candle_core::Storage::Cpu(cpu), Some((a, b))) => {
+            Ok(Some(f(&cpu.as_slice::<f32>()?[a..b])))
+        }
+        _ => Ok(None),
+    }
+}
+
+/// One Adam update of a contiguous `f32` CPU variable in a single pass over raw buffers (the
+/// tensor-op version is about a dozen ops, each allocating a buffer of the variable's size);
+/// `None` when the tensors are not of that kind. Returns the new `θ, m, v`.
+fn fused_update(
+    theta: &Tensor,
+    g: &Tensor,
+    m: &Tensor,
+    v: &Tensor,
+    p: &AdamParams,
+    bc1: f64,
+    bc2: f64,
+) -> Result<Option<(Tensor, Tensor, Tensor)>> {
+    let n = theta.elem_count();
+    if g.elem_count() != n || m.elem_count() != n || v.elem_count() != n {
+        return Ok(None);
+    }
+    let (b1, b2) = (p.beta1 as f32, p.beta2 as f32);
+    let (lr, eps) = (p.lr as f32, p.eps as f32);
+    let decay = (1.0 - p.lr * p.weight_decay) as f32;
+    let (inv_bc1, inv_bc2) = ((1.0 / bc1) as f32, (1.0 / bc2) as f32);
+    if [theta, g, m, v].iter().any(|t| t.dtype() != DType::F32) {
+        return Ok(None);
+    }
+    let guards = [theta, g, m, v].map(|t| t.storage_and_layout());
+    let slices: Option<Vec<&[f32]>> = guards
+        .iter()
+        .map(|(s, l)| match (&**s, l.contiguous_offsets()) {
+            (candle_core::Storage::Cpu(cpu), Some((a, b))) => {
+                cpu.as_slice::<f32>().ok().map(|x| &x[a..b])
+            }
+            _ => None,
+        })
+        .collect();
+    let Some(slices) = slices else {
+        return Ok(None);
+    };
+    let [th, g, m, v] = [slices[0], slices[1], slices[2], slices[3]];
+    let mut out = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+    for i in 0..n {
+        let mi = b1 * m[i] + (1.0 - b1) * g[i];
+        let vi = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
+        let update = (mi * inv_bc1) / ((vi * inv_bc2).sqrt() + eps);
+        out.0[i] = th[i] * decay - lr * update;
+        out.1[i] = mi;
+        out.2[i] = vi;
+    }
+    drop(guards);
+    let (dims, dev) = (theta.dims(), theta.device());
+    Ok(Some((
+        Tensor::from_vec(out.0, dims, dev)?,
+        Tensor::from_vec(out.1, dims, dev)?,
+        Tensor::from_vec(out.2, dims, dev)?,
+    )))
 }
 
 #[cfg(test)]
@@ -345,5 +427,50 @@ mod tests {
         let mut missing = saved.clone();
         missing.remove("opt.v.x");
         assert!(opt2.load_state("opt.", &missing).is_err());
+    }
+
+    /// The fused f32 CPU update and the tensor-op update (taken for f64) agree over several
+    /// steps with weight decay.
+    #[test]
+    fn fused_f32_update_matches_the_tensor_op_update() {
+        let dev = Device::Cpu;
+        let init: Vec<f64> = (0..37).map(|i| ((i * 7) % 11) as f64 / 5.0 - 1.0).collect();
+        let w: Vec<f64> = (0..37).map(|i| ((i * 5) % 13) as f64 / 6.0 - 1.0).collect();
+        let params = AdamParams {
+            lr: 0.05,
+            weight_decay: 0.1,
+            ..AdamParams::default()
+        };
+        let run = |dtype: DType| -> Vec<f64> {
+            let x = Var::from_tensor(
+                &Tensor::new(init.as_slice(), &dev)
+                    .unwrap()
+                    .to_dtype(dtype)
+                    .unwrap(),
+            )
+            .unwrap();
+            let wt = Tensor::new(w.as_slice(), &dev)
+                .unwrap()
+                .to_dtype(dtype)
+                .unwrap();
+            let mut opt = Adam::new(vec![("x".into(), x.clone())], params).unwrap();
+            for _ in 0..6 {
+                let loss = (x.as_tensor().sqr().unwrap() * &wt)
+                    .unwrap()
+                    .sum_all()
+                    .unwrap();
+                opt.step(&loss.backward().unwrap()).unwrap();
+            }
+            x.as_tensor()
+                .to_dtype(DType::F64)
+                .unwrap()
+                .to_vec1::<f64>()
+                .unwrap()
+        };
+        let (fused, ops) = (run(DType::F32), run(DType::F64));
+        assert_ne!(fused, init);
+        for (a, b) in fused.iter().zip(&ops) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
     }
 }
