@@ -7,6 +7,8 @@
 //! `cargo bench -p girl-rssm` (both cases), `cargo bench -p girl-rssm -- state` (one case).
 //! `GIRL_BENCH_STEPS` (default 5 state / 2 pixels) sets the measured steps; `GIRL_TORCH_PYTHON`
 //! names the interpreter (default: `.venv-torch`, then `.venv-rssm` at the workspace root);
+//! `GIRL_BENCH_ROUNDS` (default 3 state / 1 pixels) sets how many times candle and PyTorch
+//! alternate; the reported ratio is the median of the per-round ratios.
 //! `GIRL_BENCH_NO_TORCH=1` skips PyTorch.
 
 use std::path::PathBuf;
@@ -161,6 +163,11 @@ fn main() {
         if !filter.is_empty() && !filter.iter().any(|f| name.contains(f.as_str())) {
             continue;
         }
+        let rounds: usize = std::env::var("GIRL_BENCH_ROUNDS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(if name == "state" { 3 } else { 1 })
+            .max(1);
         let steps = std::env::var("GIRL_BENCH_STEPS")
             .ok()
             .and_then(|s| s.parse().ok())
@@ -171,13 +178,43 @@ fn main() {
         let mut trainer = Trainer::new(&model, TrainConfig::default()).unwrap();
         let mut noise = Noise::new(2);
         trainer.step(&model, &data, &(), 0, &mut noise).unwrap();
-        let times: Vec<f64> = (0..steps)
-            .map(|_| {
-                let t0 = Instant::now();
-                trainer.step(&model, &data, &(), 0, &mut noise).unwrap();
-                t0.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
+        let fl = flops::train_step_flops(&cfg, B, T);
+        // candle and PyTorch alternate, round by round, so that both see the same machine (a
+        // shared VM drifts by ±20 % over minutes); the verdict is the median per-round ratio
+        let mut times = Vec::new();
+        let mut ratios = Vec::new();
+        let mut torch_all = Vec::new();
+        let mut torch_version = None;
+        for round in 0..rounds {
+            let round_times: Vec<f64> = (0..steps)
+                .map(|_| {
+                    let t0 = Instant::now();
+                    trainer.step(&model, &data, &(), 0, &mut noise).unwrap();
+                    t0.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            let cms = median(round_times.clone());
+            times.extend(round_times);
+            let torch = python.as_ref().and_then(|py| torch_ms(py, name, steps));
+            match &torch {
+                Some((tms, ver)) => {
+                    ratios.push(cms / tms);
+                    torch_all.push(*tms);
+                    torch_version = Some(ver.clone());
+                    println!(
+                        "[{name}] round {}: candle {cms:.1} ms/step, torch {tms:.1} ms/step, candle/torch {:.2}; load {}",
+                        round + 1,
+                        cms / tms,
+                        load()
+                    );
+                }
+                None => println!(
+                    "[{name}] round {}: candle {cms:.1} ms/step; load {}",
+                    round + 1,
+                    load()
+                ),
+            }
+        }
         let ms = median(times.clone());
         // where one step's time goes: the loss's forward pass, backward, clipping + Adam
         let (mut fwd, mut bwd, mut opt) = (Vec::new(), Vec::new(), Vec::new());
@@ -226,29 +263,29 @@ fn main() {
             bwd.iter().cloned().fold(f64::INFINITY, f64::min),
             opt.iter().cloned().fold(f64::INFINITY, f64::min),
         );
-        let fl = flops::train_step_flops(&cfg, B, T);
         let gflops = fl / (ms / 1e3) / 1e9;
         println!(
-            "[{name}] candle: {ms:.1} ms/step (median of {steps}; all {:?}), {:.1} GFLOP counted, {gflops:.1} GFLOP/s = {:.1}% of peak; {} params; load {}",
-            times.iter().map(|t| t.round()).collect::<Vec<_>>(),
+            "[{name}] candle: {ms:.1} ms/step (median of {} steps over {rounds} rounds), {:.1} GFLOP counted, {gflops:.1} GFLOP/s = {:.1}% of peak; {} params; load {}",
+            times.len(),
             fl / 1e9,
             100.0 * gflops / peak,
             model.num_params(),
             load()
         );
-        match &python {
-            Some(py) => match torch_ms(py, name, steps) {
-                Some((tms, ver)) => println!(
-                    "[{name}] torch {ver}: {tms:.1} ms/step, {:.1} GFLOP/s = {:.1}% of peak; candle/torch = {:.2} ({}); load {}",
+        match (&python, torch_version) {
+            (Some(_), Some(ver)) => {
+                let tms = median(torch_all);
+                let ratio = median(ratios.clone());
+                println!(
+                    "[{name}] torch {ver}: {tms:.1} ms/step, {:.1} GFLOP/s = {:.1}% of peak; candle/torch = {ratio:.2} (median of per-round {:?}; {})",
                     fl / (tms / 1e3) / 1e9,
                     100.0 * fl / (tms / 1e3) / 1e9 / peak,
-                    ms / tms,
-                    if ms <= tms { "target met" } else { "target NOT met" },
-                    load()
-                ),
-                None => println!("[{name}] torch: the script did not run"),
-            },
-            None => println!("[{name}] torch: no venv found (set GIRL_TORCH_PYTHON)"),
+                    ratios.iter().map(|r| (r * 100.0).round() / 100.0).collect::<Vec<_>>(),
+                    if ratio <= 1.0 { "target met" } else { "target NOT met" },
+                );
+            }
+            (Some(_), None) => println!("[{name}] torch: the script did not run"),
+            (None, _) => println!("[{name}] torch: no venv found (set GIRL_TORCH_PYTHON)"),
         }
     }
 }

@@ -7,7 +7,8 @@ all B*T positions at once; K=5 gated prior heads as stacked weights and batched 
 (mu_k = mu0_k(h) + W_g,k sigmoid(W_c,k c + b_c,k)); CNN encoder 32/64/128 (4x4, stride 2, pad 1)
 + two-layer MLP and the mirrored transposed-CNN decoder, or state MLPs; reward, continue,
 semantic (Psi on sg(h)) and projector (f_psi) heads; loss = recon + reward + continue + beta*Delta
-+ mu*L_cm + semantic with Delta the mean member KL, EIG (Bhattacharyya pairwise bound) and RPL
++ mu*L_cm + semantic with Delta the mean member KL (balanced 0.8/0.2 between its dynamics and
+representation halves, each floored at 1 free nat, as LossConfig::default), EIG (Bhattacharyya pairwise bound) and RPL
 (variational bound) computed without gradient; global-norm clip 100; Adam lr 6e-4.
 
 Prints one JSON line: {"ms_per_step": [...], "median_ms": ..., "torch": ..., "threads": ...}.
@@ -138,9 +139,15 @@ class Rssm(nn.Module):
         cont = F.softplus(logit) - logit * y
         cc = c.reshape(N, -1)
         pm, ps = self.members(h, cc)  # [K, N, d]
-        kl = 0.5 * (2 * (ps.log() - qs.log()) + (qs.pow(2) + (qm - pm).pow(2)) / ps.pow(2) - 1).sum(-1)  # [K, N]
-        drift = kl.mean(0)
+        def kl_qp(qm, qs, pm, ps):  # KL(q || p_k), [K, N]
+            return 0.5 * (2 * (ps.log() - qs.log()) + (qs.pow(2) + (qm - pm).pow(2)) / ps.pow(2) - 1).sum(-1)
+
+        # KL balancing with free nats, as LossConfig::default (balance 0.8, free nats 1)
+        dynamics = kl_qp(qm.detach(), qs.detach(), pm, ps).mean(0).clamp(min=a.free_nats)
+        representation = kl_qp(qm, qs, pm.detach(), ps.detach()).mean(0).clamp(min=a.free_nats)
+        drift = a.kl_balance * dynamics + (1.0 - a.kl_balance) * representation
         with torch.no_grad():
+            kl = kl_qp(qm, qs, pm, ps)
             K = a.ensemble
             # EIG: Kolchinsky-Tracey pairwise excess with the Bhattacharyya distance
             mi, si = pm.unsqueeze(1), ps.unsqueeze(1)
@@ -152,7 +159,7 @@ class Rssm(nn.Module):
         cm = (self.projector(z) - cc.detach()).pow(2).sum(1)
         sem = (self.semantic(h.detach()) - cc.detach()).pow(2).sum(1)
         total = (recon + reward + cont + beta * drift + 0.1 * cm + sem).mean()
-        return total, drift.mean().item(), eig.mean().item(), rpl.mean().item()
+        return total, kl.mean(0).mean().item(), eig.mean().item(), rpl.mean().item()
 
 
 def main():
@@ -171,6 +178,8 @@ def main():
     p.add_argument("--ensemble", type=int, default=5)
     p.add_argument("--proj-hidden", type=int, default=128)
     p.add_argument("--min-std", type=float, default=0.1)
+    p.add_argument("--free-nats", type=float, default=1.0)
+    p.add_argument("--kl-balance", type=float, default=0.8)
     p.add_argument("--steps", type=int, default=5)
     p.add_argument("--warmup", type=int, default=2)
     p.add_argument("--threads", type=int, default=2)

@@ -42,12 +42,25 @@ impl<'a> Mat<'a> {
     }
 }
 
-/// `dst [m, n] (+)= lhs [m, k] · rhs [k, n]`, `dst` row-major with row stride `n`.
+/// `dst [m, n] (+)= lhs [m, k] · rhs [k, n]`, `dst` row-major with row stride `n`; large
+/// products run on candle's thread count.
 pub(crate) fn gemm(
     dst: &mut [f32],
     lhs: Mat<'_>,
     rhs: Mat<'_>,
     accumulate: bool,
+) -> candle_core::Result<()> {
+    gemm_on(dst, lhs, rhs, accumulate, true)
+}
+
+/// [`gemm`] on the calling thread alone when `parallel` is false (for two independent
+/// products run side by side).
+pub(crate) fn gemm_on(
+    dst: &mut [f32],
+    lhs: Mat<'_>,
+    rhs: Mat<'_>,
+    accumulate: bool,
+    parallel: bool,
 ) -> candle_core::Result<()> {
     let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
     if rhs.rows != k || !lhs.in_bounds() || !rhs.in_bounds() || dst.len() < m * n {
@@ -66,7 +79,7 @@ pub(crate) fn gemm(
         return Ok(());
     }
     let threads = candle_core::utils::get_num_threads();
-    let par = if threads > 1 && m * n * k >= 1 << 25 {
+    let par = if parallel && threads > 1 && m * n * k >= 1 << 25 {
         gemm::Parallelism::Rayon(threads)
     } else {
         gemm::Parallelism::None

@@ -11,7 +11,7 @@
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Storage, Tensor};
 use rayon::prelude::*;
 
-use crate::cpu::{elu, elu_slope, gemm, sigmoid, simd_fn, slice, Mat};
+use crate::cpu::{elu, elu_slope, gemm, gemm_on, sigmoid, simd_fn, slice, Mat};
 
 /// The activation a [`Dense`] layer applies.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -145,19 +145,51 @@ impl Dense {
             })
         })?;
         let dev = x.device();
-        let dx = if x.track_op() {
-            let mut dx = vec![0.0f32; n * k];
+        // dx = dv·Wᵀ and dW = xᵀ·dv are independent: side by side on two threads, each
+        // product on one, rather than one after the other on both
+        let (mut dx, mut dw) = (
+            x.track_op().then(|| vec![0.0f32; n * k]),
+            vec![0.0f32; k * m],
+        );
+        let side_by_side = dx.is_some() && candle_core::utils::get_num_threads() > 1;
+        let grad_x = |dx: &mut Vec<f32>| {
             with_data(w, |w| {
-                gemm(&mut dx, Mat::new(&dv, n, m), Mat::new(w, k, m).t(), false)
-            })?;
-            Some(Tensor::from_vec(dx, (n, k), dev)?)
-        } else {
-            None
+                gemm_on(
+                    dx,
+                    Mat::new(&dv, n, m),
+                    Mat::new(w, k, m).t(),
+                    false,
+                    !side_by_side,
+                )
+            })
         };
-        let mut dw = vec![0.0f32; k * m];
-        with_data(x, |x| {
-            gemm(&mut dw, Mat::new(x, n, k).t(), Mat::new(&dv, n, m), false)
-        })?;
+        let grad_w = |dw: &mut Vec<f32>| {
+            with_data(x, |x| {
+                gemm_on(
+                    dw,
+                    Mat::new(x, n, k).t(),
+                    Mat::new(&dv, n, m),
+                    false,
+                    !side_by_side,
+                )
+            })
+        };
+        match dx.as_mut() {
+            Some(dx) if side_by_side => {
+                let (a, b) = rayon::join(|| grad_x(dx), || grad_w(&mut dw));
+                a?;
+                b?;
+            }
+            Some(dx) => {
+                grad_x(dx)?;
+                grad_w(&mut dw)?;
+            }
+            None => grad_w(&mut dw)?,
+        }
+        let dx = match dx {
+            Some(dx) => Some(Tensor::from_vec(dx, (n, k), dev)?),
+            None => None,
+        };
         let db = if with_bias {
             let rows = (PAR_MIN / m.max(1)).max(1);
             let db = dv
