@@ -2,16 +2,16 @@
 //! the `gemm` crate (the kernels behind candle's CPU matmul), branch-free activations that
 //! vectorise, and slice helpers.
 
-use candle_core::{CpuStorage, Layout};
+use candle_core::{CpuStorage, Layout, Storage, Tensor};
 
 /// A row-major or strided matrix view of a slice: element (i, j) is `data[i·rs + j·cs]`.
 #[derive(Clone, Copy)]
 pub(crate) struct Mat<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    rs: usize,
-    cs: usize,
+    pub data: &'a [f32],
+    pub rows: usize,
+    pub cols: usize,
+    pub rs: usize,
+    pub cs: usize,
 }
 
 impl<'a> Mat<'a> {
@@ -62,8 +62,22 @@ pub(crate) fn gemm_on(
     accumulate: bool,
     parallel: bool,
 ) -> candle_core::Result<()> {
+    gemm_into(dst, rhs.cols, lhs, rhs, accumulate, parallel)
+}
+
+/// [`gemm_on`] into a destination with row stride `dst_rs ≥ n` (a column block of a wider
+/// matrix).
+pub(crate) fn gemm_into(
+    dst: &mut [f32],
+    dst_rs: usize,
+    lhs: Mat<'_>,
+    rhs: Mat<'_>,
+    accumulate: bool,
+    parallel: bool,
+) -> candle_core::Result<()> {
     let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
-    if rhs.rows != k || !lhs.in_bounds() || !rhs.in_bounds() || dst.len() < m * n {
+    let dst_fits = m == 0 || n == 0 || (dst_rs >= n && (m - 1) * dst_rs + n <= dst.len());
+    if rhs.rows != k || !lhs.in_bounds() || !rhs.in_bounds() || !dst_fits {
         candle_core::bail!(
             "fused op: GEMM operands out of bounds ({m}×{k} · {}×{n})",
             rhs.rows
@@ -74,7 +88,9 @@ pub(crate) fn gemm_on(
     }
     if k == 0 {
         if !accumulate {
-            dst[..m * n].fill(0.0);
+            for row in 0..m {
+                dst[row * dst_rs..row * dst_rs + n].fill(0.0);
+            }
         }
         return Ok(());
     }
@@ -85,7 +101,7 @@ pub(crate) fn gemm_on(
         gemm::Parallelism::None
     };
     // SAFETY: the checks above keep every element the kernel reads inside `lhs.data` and
-    // `rhs.data` and every element it writes inside `dst[..m·n]`; `dst` is borrowed mutably,
+    // `rhs.data` and every element it writes, `(i, j) ↦ i·dst_rs + j`, inside `dst`; `dst` is borrowed mutably,
     // so it aliases neither operand.
     #[allow(unsafe_code)]
     unsafe {
@@ -95,7 +111,7 @@ pub(crate) fn gemm_on(
             k,
             dst.as_mut_ptr(),
             1,
-            n as isize,
+            dst_rs as isize,
             accumulate,
             lhs.data.as_ptr(),
             lhs.cs as isize,
@@ -234,4 +250,41 @@ pub(crate) fn slice<'a>(
         )
     }
     Ok(data)
+}
+
+/// The `f32` data of a tensor for a custom op's backward pass: borrowed from its CPU storage
+/// when contiguous, else a contiguous copy.
+pub(crate) enum Data<'a> {
+    Borrowed(
+        Box<dyn std::ops::Deref<Target = Storage> + 'a>,
+        usize,
+        usize,
+    ),
+    Owned(Vec<f32>),
+}
+
+impl Data<'_> {
+    /// The values (empty if the storage is not `f32`, which the callers' length checks turn
+    /// into an error).
+    pub(crate) fn as_slice(&self) -> &[f32] {
+        match self {
+            Data::Borrowed(guard, a, b) => match &***guard {
+                Storage::Cpu(cpu) => cpu.as_slice::<f32>().map(|s| &s[*a..*b]).unwrap_or(&[]),
+                _ => &[],
+            },
+            Data::Owned(v) => v,
+        }
+    }
+}
+
+/// [`Data`] of `t`.
+pub(crate) fn data(t: &Tensor) -> candle_core::Result<Data<'_>> {
+    let (storage, layout) = t.storage_and_layout();
+    if let (Storage::Cpu(cpu), Some((a, b))) = (&*storage, layout.contiguous_offsets()) {
+        if cpu.as_slice::<f32>().is_ok() {
+            return Ok(Data::Borrowed(Box::new(storage), a, b));
+        }
+    }
+    drop(storage);
+    Ok(Data::Owned(t.flatten_all()?.to_vec1::<f32>()?))
 }

@@ -8,10 +8,10 @@
 //! from the output, nothing else is kept), two GEMMs and a column sum. The unit tests check
 //! values and gradients against the candle-op layer. Other devices use candle's ops.
 
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Storage, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
-use crate::cpu::{elu, elu_slope, gemm, gemm_on, sigmoid, simd_fn, slice, Mat};
+use crate::cpu::{data, elu, elu_slope, gemm, gemm_on, sigmoid, simd_fn, slice, Mat};
 
 /// The activation a [`Dense`] layer applies.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -39,14 +39,14 @@ simd_fn! {
 }
 
 simd_fn! {
-    /// `g ← g ⊙ act′`, with `act′` read from the layer's output `y`.
-    fn times_slope(act: DenseAct, g: &mut [f32], y: &[f32]) {
-        let it = g.iter_mut().zip(y);
+    /// `d ← g ⊙ act′`, with `act′` read from the layer's output `y`.
+    fn slope_product(act: DenseAct, d: &mut [f32], g: &[f32], y: &[f32]) {
+        let it = d.iter_mut().zip(g.iter().zip(y));
         match act {
-            DenseAct::Identity => {}
-            DenseAct::Elu => it.for_each(|(g, &y)| *g *= elu_slope(y)),
-            DenseAct::Relu => it.for_each(|(g, &y)| *g = if y > 0.0 { *g } else { 0.0 }),
-            DenseAct::Sigmoid => it.for_each(|(g, &y)| *g *= y * (1.0 - y)),
+            DenseAct::Identity => it.for_each(|(d, (&g, _))| *d = g),
+            DenseAct::Elu => it.for_each(|(d, (&g, &y))| *d = g * elu_slope(y)),
+            DenseAct::Relu => it.for_each(|(d, (&g, &y))| *d = if y > 0.0 { g } else { 0.0 }),
+            DenseAct::Sigmoid => it.for_each(|(d, (&g, &y))| *d = g * (y * (1.0 - y))),
         }
     }
 }
@@ -58,20 +58,6 @@ const PAR_MIN: usize = 1 << 16;
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Dense {
     pub act: DenseAct,
-}
-
-/// Runs `f` on the contiguous CPU data of `t` (borrowed when `t` is contiguous, else copied).
-fn with_data<R>(
-    t: &Tensor,
-    f: impl FnOnce(&[f32]) -> candle_core::Result<R>,
-) -> candle_core::Result<R> {
-    let (storage, layout) = t.storage_and_layout();
-    if let (Storage::Cpu(cpu), Some((a, b))) = (&*storage, layout.contiguous_offsets()) {
-        return f(&cpu.as_slice::<f32>()?[a..b]);
-    }
-    drop(storage);
-    let v = t.flatten_all()?.to_vec1::<f32>()?;
-    f(&v)
 }
 
 impl Dense {
@@ -131,48 +117,51 @@ impl Dense {
         let (n, k) = x.dims2()?;
         let m = w.dim(1)?;
         let act = self.act;
-        // dv = dy ⊙ act′(y)
-        let dv = with_data(grad, |g| {
-            if act == DenseAct::Identity {
-                return Ok(g.to_vec());
-            }
-            with_data(res, |y| {
-                let mut dv = g.to_vec();
-                dv.par_chunks_mut(PAR_MIN)
-                    .zip(y.par_chunks(PAR_MIN))
-                    .for_each(|(d, y)| times_slope(act, d, y));
-                Ok(dv)
-            })
-        })?;
+        let (g_d, y_d, x_d, w_d) = (data(grad)?, data(res)?, data(x)?, data(w)?);
+        let (g, y, xs, ws) = (
+            g_d.as_slice(),
+            y_d.as_slice(),
+            x_d.as_slice(),
+            w_d.as_slice(),
+        );
+        if g.len() != n * m || y.len() != n * m || xs.len() != n * k || ws.len() != k * m {
+            candle_core::bail!("dense: backward got tensors of the wrong size")
+        }
+        // dv = dy ⊙ act′(y), in one pass (the gradient itself for a linear layer)
+        let owned;
+        let dv: &[f32] = if act == DenseAct::Identity {
+            g
+        } else {
+            let mut v = vec![0.0f32; n * m];
+            v.par_chunks_mut(PAR_MIN)
+                .zip(g.par_chunks(PAR_MIN).zip(y.par_chunks(PAR_MIN)))
+                .for_each(|(d, (g, y))| slope_product(act, d, g, y));
+            owned = v;
+            &owned
+        };
         let dev = x.device();
         // dx = dv·Wᵀ and dW = xᵀ·dv are independent: side by side on two threads, each
         // product on one, rather than one after the other on both
-        let (mut dx, mut dw) = (
-            x.track_op().then(|| vec![0.0f32; n * k]),
-            vec![0.0f32; k * m],
-        );
+        let mut dx = x.track_op().then(|| vec![0.0f32; n * k]);
+        let mut dw = vec![0.0f32; k * m];
         let side_by_side = dx.is_some() && candle_core::utils::get_num_threads() > 1;
         let grad_x = |dx: &mut Vec<f32>| {
-            with_data(w, |w| {
-                gemm_on(
-                    dx,
-                    Mat::new(&dv, n, m),
-                    Mat::new(w, k, m).t(),
-                    false,
-                    !side_by_side,
-                )
-            })
+            gemm_on(
+                dx,
+                Mat::new(dv, n, m),
+                Mat::new(ws, k, m).t(),
+                false,
+                !side_by_side,
+            )
         };
         let grad_w = |dw: &mut Vec<f32>| {
-            with_data(x, |x| {
-                gemm_on(
-                    dw,
-                    Mat::new(x, n, k).t(),
-                    Mat::new(&dv, n, m),
-                    false,
-                    !side_by_side,
-                )
-            })
+            gemm_on(
+                dw,
+                Mat::new(xs, n, k).t(),
+                Mat::new(dv, n, m),
+                false,
+                !side_by_side,
+            )
         };
         match dx.as_mut() {
             Some(dx) if side_by_side => {
@@ -210,6 +199,7 @@ impl Dense {
         } else {
             None
         };
+        drop((g_d, y_d, x_d, w_d));
         Ok((dx, Tensor::from_vec(dw, (k, m), dev)?, db))
     }
 }

@@ -2,11 +2,12 @@
 //! `J_GIRL = J_I-ELBO − μ·L_cm` (eq:cm_loss), plus the semantic head's regression.
 
 use candle_core::{DType, Tensor};
-use girl_traits::{drift, softplus, DiagGaussian, DriftStats, Noise, TrustRegion};
+use girl_traits::{softplus, DiagGaussian, DriftStats, Noise, TrustRegion};
 use girl_trust::Signals;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
+use crate::kl::member_kl;
 use crate::model::{Posterior, Rssm, SequenceBatch};
 
 /// Every term of one batch's loss, as scalar tensors (means over the B·T positions), so that each
@@ -113,11 +114,11 @@ impl Rssm {
                 Ok(d)
             }
         };
-        let dynamics = free(drift(&q.detach(), members)?)?;
+        let dynamics = free(member_kl(&q.detach(), members)?)?;
         if l.kl_balance >= 1.0 {
             return Ok(dynamics);
         }
-        let representation = free(drift(q, &members.detach())?)?;
+        let representation = free(member_kl(q, &members.detach())?)?;
         Ok(((dynamics * l.kl_balance)? + (representation * (1.0 - l.kl_balance))?)?)
     }
 

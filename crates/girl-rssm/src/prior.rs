@@ -25,6 +25,12 @@ pub struct EnsemblePrior {
 impl EnsemblePrior {
     /// Every member at `h` `[N, deter]` and `c'` `[N, cond_dim]`: a Gaussian `[K, N, stoch]`.
     pub fn members_at(&self, h: &Tensor, c: &Tensor) -> Result<DiagGaussian> {
+        self.members_with(h, c, h.device().is_cpu())
+    }
+
+    /// [`EnsemblePrior::members_at`] with the members' second layers as one fused op
+    /// ([`crate::heads`], CPU) or as candle ops.
+    pub(crate) fn members_with(&self, h: &Tensor, c: &Tensor, fused: bool) -> Result<DiagGaussian> {
         let cfg = &self.cfg;
         let (k, hid, d, dg) = (cfg.ensemble, cfg.hidden, cfg.stoch, cfg.grounding_dim);
         if h.rank() != 2 || h.dim(1)? != cfg.deter {
@@ -50,6 +56,27 @@ impl EnsemblePrior {
             ));
         }
         let p = &self.params;
+        if fused {
+            let hidden = p.base1.fwd_act(h, DenseAct::Elu)?; // [N, K·hid]
+            let gate = p.gate_c.fwd_act(c, DenseAct::Sigmoid)?; // [N, K·d_g]
+            let weights = Tensor::cat(
+                &[
+                    p.base2_w.flatten_all()?,
+                    p.base2_b.flatten_all()?,
+                    p.gate_g.flatten_all()?,
+                ],
+                0,
+            )?;
+            let heads = crate::heads::PriorHeads {
+                dims: crate::heads::HeadDims { n, k, hid, dg, d },
+                min_std: cfg.min_std as f32,
+            };
+            let out = hidden.apply_op3(&gate, &weights, heads)?; // [K, N, 2d]
+            return Ok(DiagGaussian::new(
+                out.narrow(D::Minus1, 0, d)?,
+                out.narrow(D::Minus1, d, d)?,
+            )?);
+        }
         // [N, K·hid] → [K, N, hid]
         let hidden = p
             .base1
@@ -94,5 +121,75 @@ impl Prior for EnsemblePrior {
     /// `c` is the conditioning vector `c'` (`[N, d_g + tasks]`).
     fn members(&self, h: &Tensor, c: &Tensor) -> girl_traits::Result<DiagGaussian> {
         Ok(self.members_at(h, c)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{DType, Device, Var};
+    use girl_traits::Noise;
+
+    use crate::{ObsConfig, Rssm, RssmConfig};
+
+    fn max_rel(a: &candle_core::Tensor, b: &candle_core::Tensor) -> f32 {
+        let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let scale = b.iter().map(|v| v.abs()).fold(1e-6f32, f32::max);
+        a.iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs() / scale)
+            .fold(0.0, f32::max)
+    }
+
+    /// The fused heads and the candle-op heads give the same members and the same gradients
+    /// for h, c and every prior variable.
+    #[test]
+    fn fused_heads_match_the_candle_ops() {
+        let dev = Device::Cpu;
+        let mut cfg = RssmConfig::small(ObsConfig::state(3), 2);
+        cfg.ensemble = 3;
+        let model = Rssm::new(cfg.clone(), &dev, 1).unwrap();
+        let mut noise = Noise::new(2);
+        let n = 37;
+        let h = Var::from_tensor(&noise.randn((n, cfg.deter), DType::F32, &dev).unwrap()).unwrap();
+        let c =
+            Var::from_tensor(&noise.randn((n, cfg.cond_dim()), DType::F32, &dev).unwrap()).unwrap();
+        let rm = noise
+            .randn((cfg.ensemble, n, cfg.stoch), DType::F32, &dev)
+            .unwrap();
+        let rs = noise
+            .randn((cfg.ensemble, n, cfg.stoch), DType::F32, &dev)
+            .unwrap();
+        let prior = model.prior();
+        let run = |fused: bool| {
+            let m = prior
+                .members_with(h.as_tensor(), c.as_tensor(), fused)
+                .unwrap();
+            let loss = ((m.mean() * &rm).unwrap().sum_all().unwrap()
+                + (m.std() * &rs).unwrap().sum_all().unwrap())
+            .unwrap();
+            (m, loss.backward().unwrap())
+        };
+        let ((mf, gf), (mo, go)) = (run(true), run(false));
+        assert!(max_rel(mf.mean(), mo.mean()) < 1e-5);
+        assert!(max_rel(mf.std(), mo.std()) < 1e-5);
+        let mut checked = 0;
+        for (name, var) in model.vars().iter().filter(|(n, _)| n.starts_with("prior.")) {
+            let (a, b) = (
+                gf.get(var.as_tensor()).unwrap(),
+                go.get(var.as_tensor()).unwrap(),
+            );
+            let e = max_rel(a, b);
+            assert!(e < 1e-4, "gradient of {name}: {e}");
+            checked += 1;
+        }
+        assert!(checked >= 6, "{checked}");
+        for v in [&h, &c] {
+            let e = max_rel(
+                gf.get(v.as_tensor()).unwrap(),
+                go.get(v.as_tensor()).unwrap(),
+            );
+            assert!(e < 1e-4, "input gradient: {e}");
+        }
     }
 }

@@ -33,7 +33,9 @@ use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
-use crate::cpu::{col_sums, elu, elu_slope, gemm, sigmoid, simd_fn, slice, tanh, transpose, Mat};
+use crate::cpu::{
+    col_sums, data, elu, elu_slope, gemm, sigmoid, simd_fn, slice, tanh, transpose, Mat,
+};
 
 simd_fn! {
     /// One row of the GRU cell: gates from the pre-activations `g = [g_r | g_c | g_u]` and
@@ -345,8 +347,8 @@ impl CustomOp3 for PosteriorRoll {
             candle_core::bail!("posterior roll: backward before forward")
         };
         let o = dm.offsets();
-        let w = weights.flatten_all()?.to_vec1::<f32>()?;
-        let dout = grad_res.flatten_all()?.to_vec1::<f32>()?;
+        let (w_d, dout_d) = (data(weights)?, data(grad_res)?);
+        let (w, dout) = (w_d.as_slice(), dout_d.as_slice());
         if w.len() != o[6] || dout.len() != b * t * ow {
             candle_core::bail!("posterior roll: backward got tensors of the wrong size")
         }
