@@ -288,3 +288,50 @@ pub(crate) fn data(t: &Tensor) -> candle_core::Result<Data<'_>> {
     drop(storage);
     Ok(Data::Owned(t.flatten_all()?.to_vec1::<f32>()?))
 }
+
+/// `dst [m, n] (+)= lhs · rhs` with the columns split in two halves computed side by side,
+/// each on one thread: for the recurrence's small-M products, where the `gemm` crate's own
+/// threading repacks the whole right operand on every call.
+pub(crate) fn gemm_split(
+    dst: &mut [f32],
+    lhs: Mat<'_>,
+    rhs: Mat<'_>,
+    accumulate: bool,
+) -> candle_core::Result<()> {
+    let n = rhs.cols;
+    if candle_core::utils::get_num_threads() < 2 || n < 64 || dst.len() < lhs.rows * n {
+        return gemm(dst, lhs, rhs, accumulate);
+    }
+    let half = (n / 2 + 15) / 16 * 16;
+    let right = Mat {
+        data: rhs.data.get(half * rhs.cs..).unwrap_or(&[]),
+        cols: n - half,
+        ..rhs
+    };
+    let left = Mat { cols: half, ..rhs };
+    let m = lhs.rows;
+    // each half into its own buffer (column blocks of one row-major matrix interleave)
+    let block = |c0: usize, w: usize| -> Vec<f32> {
+        let mut v = vec![0.0f32; m * w];
+        if accumulate {
+            for (dst_row, src_row) in v.chunks_exact_mut(w).zip(dst.chunks_exact(n)) {
+                dst_row.copy_from_slice(&src_row[c0..c0 + w]);
+            }
+        }
+        v
+    };
+    let (mut l, mut r) = (block(0, half), block(half, n - half));
+    let (a, b) = rayon::join(
+        || gemm_on(&mut l, lhs, left, accumulate, false),
+        || gemm_on(&mut r, lhs, right, accumulate, false),
+    );
+    for ((row, lr), rr) in dst
+        .chunks_exact_mut(n)
+        .zip(l.chunks_exact(half))
+        .zip(r.chunks_exact(n - half))
+    {
+        row[..half].copy_from_slice(lr);
+        row[half..].copy_from_slice(rr);
+    }
+    a.and(b)
+}

@@ -34,7 +34,7 @@ use std::sync::Mutex;
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
 use crate::cpu::{
-    col_sums, data, elu, elu_slope, gemm, sigmoid, simd_fn, slice, tanh, transpose, Mat,
+    col_sums, data, elu, elu_slope, gemm, gemm_split, sigmoid, simd_fn, slice, tanh, transpose, Mat,
 };
 
 simd_fn! {
@@ -262,7 +262,7 @@ impl CustomOp3 for PosteriorRoll {
                 gr.copy_from_slice(b_gru);
             }
             let xs = &sv.x[ti * b * xw..(ti + 1) * b * xw];
-            gemm(&mut g, Mat::new(xs, b, xw), w_gru, true)?;
+            gemm_split(&mut g, Mat::new(xs, b, xw), w_gru, true)?;
             // the gates and h_t
             let (gates, h) = (
                 &mut sv.gates[ti * 4 * plane..(ti + 1) * 4 * plane],
@@ -292,7 +292,7 @@ impl CustomOp3 for PosteriorRoll {
                     *qj = ej + bj;
                 }
             }
-            gemm(
+            gemm_split(
                 q,
                 Mat::new(&sv.h[ti * plane..(ti + 1) * plane], b, n),
                 w_ph,
@@ -410,7 +410,7 @@ impl CustomOp3 for PosteriorRoll {
                     dh[bi * n + j] = go[j] + dh_next[bi * n + j];
                 }
             }
-            gemm(&mut dh, Mat::new(dqs, b, hid), w_ph_t, true)?;
+            gemm_split(&mut dh, Mat::new(dqs, b, hid), w_ph_t, true)?;
             // the GRU cell
             let gates = &sv.gates[ti * 4 * plane..(ti + 1) * 4 * plane];
             let (rs, gcs, cands, us) = (
@@ -440,7 +440,7 @@ impl CustomOp3 for PosteriorRoll {
                 break;
             }
             // [dz, dh] = dg·W_zhᵀ; the state gradients flow to step t − 1 through the mask
-            gemm(
+            gemm_split(
                 &mut dx,
                 Mat::new(&dg[ti * b * 3 * n..(ti + 1) * b * 3 * n], b, 3 * n),
                 w_zh_t,
