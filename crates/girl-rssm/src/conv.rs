@@ -9,6 +9,8 @@
 //! On non-CPU devices the functions fall back to candle's own convolutions.
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor, WithDType};
+
+use crate::dense::DenseAct;
 use rayon::prelude::*;
 
 /// `cols[n, oy, ox, (ky, kx, c)] = x[n, oy·s + ky − p, ox·s + kx − p, c]` (zero outside).
@@ -218,7 +220,7 @@ impl CustomOp1 for Col2im {
 }
 
 /// How many im2col elements one chunk of a convolution holds at most (128 MiB of f32).
-const CHUNK_ELEMS: usize = 32 << 20;
+const CHUNK_ELEMS: usize = 4 << 20;
 
 fn chunk_ranges(chunk: usize, n: usize, per_image: usize) -> Vec<(usize, usize)> {
     let step = (chunk / per_image.max(1)).clamp(1, n.max(1));
@@ -242,6 +244,22 @@ fn to_storage(t: &Tensor) -> candle_core::Result<(CpuStorage, Shape)> {
         candle_core::DType::F64 => (CpuStorage::F64(flat.to_vec1::<f64>()?), shape),
         d => candle_core::bail!("conv: unsupported dtype {d:?}"),
     })
+}
+
+/// `aᵀ·b` for `a` `[K, M]`, `b` `[K, N]` — a kernel gradient, where K (pixels × images) is
+/// huge and M, N (channels × taps) small. The GEMM kernels parallelise over M and N only, so
+/// such a product runs on one core; here the rows are split in two halves computed side by
+/// side and summed.
+fn weight_grad(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    let k = a.dim(0)?;
+    let (m, n) = (a.dim(1)?, b.dim(1)?);
+    if candle_core::utils::get_num_threads() < 2 || k < 4096 || m * n > 256 * 256 {
+        return a.t()?.matmul(b);
+    }
+    let h = k / 2;
+    let half = |s: usize, len: usize| a.narrow(0, s, len)?.t()?.matmul(&b.narrow(0, s, len)?);
+    let (x, y) = rayon::join(|| half(0, h), || half(h, k - h));
+    x? + y?
 }
 
 /// `[C_out, C_in, k, k]` → `[(ky, kx, c_in), C_out]`.
@@ -323,6 +341,8 @@ impl candle_core::CustomOp2 for ConvOp {
         _y: &Tensor,
         gy: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        // the input gradient only when something upstream needs it (not for the pixels)
+        let want_x = x.track_op();
         let (x, w, gy) = (x.detach(), w.detach(), gy.detach().contiguous()?);
         let (co, ci, k, _) = w.dims4()?;
         let (n, h, wd, _) = x.dims4()?;
@@ -350,18 +370,25 @@ impl candle_core::CustomOp2 for ConvOp {
                 .apply_op1_no_bwd(&im2col)?
                 .reshape((len * ho * wo, row))?;
             let g = gy.narrow(0, s, len)?.reshape((len * ho * wo, co))?;
-            gw = (gw + cols.t()?.matmul(&g)?)?;
-            gx.push(
-                g.matmul(&wmt)?
-                    .reshape((len, ho, wo, row))?
-                    .apply_op1_no_bwd(&col2im)?,
-            );
+            gw = (gw + weight_grad(&cols, &g)?)?;
+            if want_x {
+                gx.push(
+                    g.matmul(&wmt)?
+                        .reshape((len, ho, wo, row))?
+                        .apply_op1_no_bwd(&col2im)?,
+                );
+            }
         }
         let gw = gw
             .reshape((k, k, ci, co))?
             .permute((3, 2, 0, 1))?
             .contiguous()?;
-        Ok((Some(Tensor::cat(&gx, 0)?), Some(gw)))
+        let gx = if want_x {
+            Some(Tensor::cat(&gx, 0)?)
+        } else {
+            None
+        };
+        Ok((gx, Some(gw)))
     }
 }
 
@@ -418,6 +445,7 @@ impl candle_core::CustomOp2 for ConvTransposeOp {
         _y: &Tensor,
         gy: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let want_x = x.track_op();
         let (x, w, gy) = (x.detach(), w.detach(), gy.detach().contiguous()?);
         let (ci, co, k, _) = w.dims4()?;
         let (n, h, wd, _) = x.dims4()?;
@@ -437,14 +465,21 @@ impl candle_core::CustomOp2 for ConvTransposeOp {
                 .apply_op1_no_bwd(&im2col)?
                 .reshape((len * h * wd, row))?;
             let xc = x.narrow(0, s, len)?.reshape((len * h * wd, ci))?;
-            gw = (gw + xc.t()?.matmul(&gcols)?)?;
-            gx.push(gcols.matmul(&wtt)?.reshape((len, h, wd, ci))?);
+            gw = (gw + weight_grad(&xc, &gcols)?)?;
+            if want_x {
+                gx.push(gcols.matmul(&wtt)?.reshape((len, h, wd, ci))?);
+            }
         }
         let gw = gw
             .reshape((ci, k, k, co))?
             .permute((0, 3, 1, 2))?
             .contiguous()?;
-        Ok((Some(Tensor::cat(&gx, 0)?), Some(gw)))
+        let gx = if want_x {
+            Some(Tensor::cat(&gx, 0)?)
+        } else {
+            None
+        };
+        Ok((gx, Some(gw)))
     }
 }
 
@@ -456,6 +491,18 @@ pub fn conv2d_nhwc(
     b: &Tensor,
     stride: usize,
     pad: usize,
+) -> candle_core::Result<Tensor> {
+    conv2d_nhwc_act(x, w, b, stride, pad, DenseAct::Identity)
+}
+
+/// [`conv2d_nhwc`] followed by `act`, with bias and activation fused on CPU.
+pub(crate) fn conv2d_nhwc_act(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    stride: usize,
+    pad: usize,
+    act: DenseAct,
 ) -> candle_core::Result<Tensor> {
     let (co, ci, k, k2) = w.dims4()?;
     if k != k2 {
@@ -469,10 +516,11 @@ pub fn conv2d_nhwc(
     }
     if !x.device().is_cpu() {
         let y = x.permute((0, 3, 1, 2))?.conv2d(w, pad, stride, 1, 1)?;
-        return y
+        let y = y
             .broadcast_add(&b.reshape((1, co, 1, 1))?)?
             .permute((0, 2, 3, 1))?
-            .contiguous();
+            .contiguous()?;
+        return crate::dense::dense_act(&y, act);
     }
     x.contiguous()?
         .apply_op2(
@@ -482,8 +530,8 @@ pub fn conv2d_nhwc(
                 pad,
                 chunk: CHUNK_ELEMS,
             },
-        )?
-        .broadcast_add(b)
+        )
+        .and_then(|y| crate::dense::bias_act(&y, b, act))
 }
 
 /// A 2-D transposed convolution (PyTorch's `ConvTranspose2d`, no output padding) of NHWC `x`
@@ -495,6 +543,18 @@ pub fn conv_transpose2d_nhwc(
     b: &Tensor,
     stride: usize,
     pad: usize,
+) -> candle_core::Result<Tensor> {
+    conv_transpose2d_nhwc_act(x, w, b, stride, pad, DenseAct::Identity)
+}
+
+/// [`conv_transpose2d_nhwc`] followed by `act`, with bias and activation fused on CPU.
+pub(crate) fn conv_transpose2d_nhwc_act(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    stride: usize,
+    pad: usize,
+    act: DenseAct,
 ) -> candle_core::Result<Tensor> {
     let (ci, co, k, k2) = w.dims4()?;
     if k != k2 {
@@ -511,10 +571,11 @@ pub fn conv_transpose2d_nhwc(
         let y = x
             .permute((0, 3, 1, 2))?
             .conv_transpose2d(w, pad, 0, stride, 1)?;
-        return y
+        let y = y
             .broadcast_add(&b.reshape((1, co, 1, 1))?)?
             .permute((0, 2, 3, 1))?
-            .contiguous();
+            .contiguous()?;
+        return crate::dense::dense_act(&y, act);
     }
     x.contiguous()?
         .apply_op2(
@@ -524,8 +585,8 @@ pub fn conv_transpose2d_nhwc(
                 pad,
                 chunk: CHUNK_ELEMS,
             },
-        )?
-        .broadcast_add(b)
+        )
+        .and_then(|y| crate::dense::bias_act(&y, b, act))
 }
 
 #[cfg(test)]

@@ -3,6 +3,8 @@
 //! vectorise, and slice helpers.
 
 use candle_core::{CpuStorage, Layout, Storage, Tensor};
+pub(crate) use girl_traits::simd::exp;
+pub(crate) use girl_traits::simd_fn;
 
 /// A row-major or strided matrix view of a slice: element (i, j) is `data[i·rs + j·cs]`.
 #[derive(Clone, Copy)]
@@ -130,25 +132,6 @@ pub(crate) fn gemm_into(
     Ok(())
 }
 
-/// `eˣ` for `x` in about `[−87, 88]` (clamped outside), branch-free so that loops over slices
-/// vectorise: `2^k · p(r)` with `k = round(x / ln 2)`, `r = x − k ln 2` and a degree-6 Taylor
-/// polynomial on `|r| ≤ ln 2 / 2` (relative error below 2·10⁻⁷; libm's `expf` is a call per
-/// element and made the gate loop of the roll 40 % of its forward time).
-#[inline(always)]
-pub(crate) fn exp(x: f32) -> f32 {
-    const MAGIC: f32 = 12_582_912.0; // 1.5·2²³: adding it rounds to an integer
-    let x = x.clamp(-87.0, 88.0);
-    let t = x * std::f32::consts::LOG2_E + MAGIC;
-    let k = t - MAGIC;
-    let ki = (t.to_bits() as i32).wrapping_sub(MAGIC.to_bits() as i32);
-    let r = x - k * 0.693_145_75 - k * 1.428_606_8e-6;
-    let p = 1.0
-        + r * (1.0
-            + r * (0.5
-                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    p * f32::from_bits(((ki + 127) as u32) << 23)
-}
-
 #[inline(always)]
 pub(crate) fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + exp(-x))
@@ -172,45 +155,6 @@ pub(crate) fn elu(x: f32) -> f32 {
 pub(crate) fn elu_slope(y: f32) -> f32 {
     (y + 1.0).min(1.0)
 }
-
-/// Defines `fn name(args)` whose body is compiled three times — for AVX-512, for AVX2 + FMA
-/// and for the baseline — and picks the widest the CPU has at run time. The workspace builds
-/// for baseline x86-64, where the element-wise loops of the fused ops get 4-wide SSE2 code;
-/// no floating-point contraction is enabled, so the three give the same bits.
-macro_rules! simd_fn {
-    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
-        $(#[$meta])*
-        $vis fn $name($($arg: $ty),*) {
-            #[inline(always)]
-            fn body($($arg: $ty),*) $body
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,avx2,fma")]
-                fn v4($($arg: $ty),*) {
-                    body($($arg),*)
-                }
-                #[target_feature(enable = "avx2,fma")]
-                fn v3($($arg: $ty),*) {
-                    body($($arg),*)
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has every feature `v4` is compiled for.
-                    #[allow(unsafe_code)]
-                    return unsafe { v4($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: the CPU has every feature `v3` is compiled for.
-                    #[allow(unsafe_code)]
-                    return unsafe { v3($($arg),*) };
-                }
-            }
-            body($($arg),*)
-        }
-    };
-}
-pub(crate) use simd_fn;
 
 /// The transpose of a row-major `[rows, cols]` matrix.
 pub(crate) fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
@@ -302,7 +246,7 @@ pub(crate) fn gemm_split(
     if candle_core::utils::get_num_threads() < 2 || n < 64 || dst.len() < lhs.rows * n {
         return gemm(dst, lhs, rhs, accumulate);
     }
-    let half = (n / 2 + 15) / 16 * 16;
+    let half = (n / 2).div_ceil(16) * 16;
     let right = Mat {
         data: rhs.data.get(half * rhs.cs..).unwrap_or(&[]),
         cols: n - half,

@@ -268,6 +268,113 @@ impl CustomOp3 for Dense {
     }
 }
 
+/// `act(x + b)` over the last dimension of a contiguous `x` `[..., C]` with `b` `[C]`, fused
+/// (the convolutions' bias and activation): one pass forward; backward one pass for
+/// `dy ⊙ act′(y)` and a column sum for the bias, where candle's broadcast add reduces its
+/// gradient with a strided sum over every other dimension.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct BiasAct {
+    pub act: DenseAct,
+}
+
+impl CustomOp2 for BiasAct {
+    fn name(&self) -> &'static str {
+        "bias-act"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let c = l2.shape().elem_count();
+        let len = l1.shape().elem_count();
+        if l1.dims().last() != Some(&c) {
+            candle_core::bail!(
+                "bias-act: x {:?} and b {:?} do not fit",
+                l1.dims(),
+                l2.dims()
+            )
+        }
+        let x = slice(s1, l1, "bias-act input", len)?;
+        let b = slice(s2, l2, "bias", c)?;
+        let mut y = x.to_vec();
+        let act = self.act;
+        let rows = (PAR_MIN / c.max(1)).max(1);
+        y.par_chunks_mut(rows * c.max(1)).for_each(|chunk| {
+            for row in chunk.chunks_exact_mut(c) {
+                row.iter_mut().zip(b).for_each(|(v, bj)| *v += bj);
+            }
+            activate(act, chunk);
+        });
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let c = b.elem_count();
+        let n = x.elem_count();
+        let (g_d, y_d) = (data(grad)?, data(res)?);
+        let (g, y) = (g_d.as_slice(), y_d.as_slice());
+        if g.len() != n || y.len() != n || c == 0 {
+            candle_core::bail!("bias-act: backward got tensors of the wrong size")
+        }
+        let rows = (PAR_MIN / c).max(1);
+        let mut dv = vec![0.0f32; n];
+        let act = self.act;
+        let db = dv
+            .par_chunks_mut(rows * c)
+            .zip(g.par_chunks(rows * c).zip(y.par_chunks(rows * c)))
+            .map(|(d, (g, y))| {
+                slope_product(act, d, g, y);
+                let mut acc = vec![0.0f32; c];
+                crate::cpu::col_sums(&mut acc, d);
+                acc
+            })
+            .reduce(
+                || vec![0.0f32; c],
+                |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+                    a
+                },
+            );
+        drop((g_d, y_d));
+        let dev = x.device();
+        Ok((
+            x.track_op()
+                .then(|| Tensor::from_vec(dv, x.shape(), dev))
+                .transpose()?,
+            Some(Tensor::from_vec(db, c, dev)?),
+        ))
+    }
+}
+
+/// `act(x + b)` with `b` broadcast over the last dimension: [`BiasAct`] on CPU, candle's ops
+/// elsewhere.
+pub(crate) fn bias_act(x: &Tensor, b: &Tensor, act: DenseAct) -> candle_core::Result<Tensor> {
+    if x.device().is_cpu() && x.dtype() == candle_core::DType::F32 && b.rank() == 1 {
+        return x.contiguous()?.apply_op2(&b.contiguous()?, BiasAct { act });
+    }
+    dense_act(&x.broadcast_add(b)?, act)
+}
+
+/// `act(y)` in candle ops.
+pub(crate) fn dense_act(y: &Tensor, act: DenseAct) -> candle_core::Result<Tensor> {
+    match act {
+        DenseAct::Identity => Ok(y.clone()),
+        DenseAct::Elu => y.elu(1.0),
+        DenseAct::Relu => y.relu(),
+        DenseAct::Sigmoid => candle_nn::ops::sigmoid(y),
+    }
+}
+
 /// `act(x·W + b)` for `x` `[N, in]`: the fused op on CPU, candle's ops elsewhere.
 pub(crate) fn dense(
     x: &Tensor,
@@ -298,12 +405,7 @@ pub(crate) fn dense_ops(
     if let Some(b) = b {
         y = y.broadcast_add(b)?;
     }
-    match act {
-        DenseAct::Identity => Ok(y),
-        DenseAct::Elu => y.elu(1.0),
-        DenseAct::Relu => y.relu(),
-        DenseAct::Sigmoid => candle_nn::ops::sigmoid(&y),
-    }
+    dense_act(&y, act)
 }
 
 #[cfg(test)]
@@ -364,6 +466,36 @@ mod tests {
                     assert!(e < 1e-4, "{act:?} bias {bias}: gradient error {e}");
                 }
                 assert_eq!(gf.get(b.as_tensor()).is_some(), bias);
+            }
+        }
+    }
+
+    /// The fused bias + activation against candle's broadcast add and activation.
+    #[test]
+    fn fused_bias_act_matches_candle_ops() {
+        let dev = Device::Cpu;
+        let mut noise = Noise::new(8);
+        let x = Var::from_tensor(&noise.randn((7, 9, 300), DType::F32, &dev).unwrap()).unwrap();
+        let b = Var::from_tensor(&noise.randn(300, DType::F32, &dev).unwrap()).unwrap();
+        let r = noise.randn((7, 9, 300), DType::F32, &dev).unwrap();
+        for act in [DenseAct::Identity, DenseAct::Elu] {
+            let yf = bias_act(x.as_tensor(), b.as_tensor(), act).unwrap();
+            let yo = x.as_tensor().broadcast_add(b.as_tensor()).unwrap();
+            let yo = if act == DenseAct::Elu {
+                yo.elu(1.0).unwrap()
+            } else {
+                yo
+            };
+            assert!(max_err(&yf, &yo) < 1e-5);
+            let gf = (&yf * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let go = (&yo * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            for v in [&x, &b] {
+                let (a, o) = (
+                    gf.get(v.as_tensor()).unwrap(),
+                    go.get(v.as_tensor()).unwrap(),
+                );
+                let e = max_err(a, o) / max_err(o, &o.zeros_like().unwrap()).max(1e-3);
+                assert!(e < 1e-4, "{act:?}: gradient error {e}");
             }
         }
     }

@@ -7,7 +7,8 @@ use candle_core::{DType, Device, Tensor, Var, D};
 use candle_nn::ops::sigmoid;
 use girl_traits::{DiagGaussian, Noise};
 
-use crate::conv::{conv2d_nhwc, conv_transpose2d_nhwc};
+use crate::conv::{conv2d_nhwc_act, conv_transpose2d_nhwc_act};
+use crate::dense::DenseAct;
 use crate::error::{invalid, shape, Result};
 use crate::params::{Init, Params, View};
 use crate::{EnsemblePrior, ParamGroup, RssmConfig};
@@ -334,7 +335,7 @@ impl Rssm {
         if let (Some(enc), Some(x)) = (&p.enc_cnn, &obs.pixels) {
             let mut y = self.pixels_nhwc(x)?;
             for conv in &enc.convs {
-                y = conv2d_nhwc(&y, &conv.w, &conv.b, 2, 1)?.elu(1.0)?;
+                y = conv2d_nhwc_act(&y, &conv.w, &conv.b, 2, 1, DenseAct::Elu)?;
             }
             let flat = y.reshape((b * t, y.elem_count() / (b * t)))?;
             parts.push(enc.mlp.fwd(&flat)?);
@@ -592,12 +593,19 @@ impl Rssm {
         let n = feat.dim(0)?;
         let side = self.cfg.obs.pixels.map(|p| p.size / 8).unwrap_or(1);
         let top = 4 * self.cfg.cnn_depth;
-        let mut y = dec.mlp.fwd(feat)?.elu(1.0)?.reshape((n, side, side, top))?;
+        let hidden = dec.mlp.l1.fwd_act(feat, DenseAct::Elu)?;
+        let mut y = dec
+            .mlp
+            .l2
+            .fwd_act(&hidden, DenseAct::Elu)?
+            .reshape((n, side, side, top))?;
         for (i, conv) in dec.convs.iter().enumerate() {
-            y = conv_transpose2d_nhwc(&y, &conv.w, &conv.b, 2, 1)?;
-            if i + 1 < dec.convs.len() {
-                y = y.elu(1.0)?;
-            }
+            let act = if i + 1 < dec.convs.len() {
+                DenseAct::Elu
+            } else {
+                DenseAct::Identity
+            };
+            y = conv_transpose2d_nhwc_act(&y, &conv.w, &conv.b, 2, 1, act)?;
         }
         Ok(y)
     }
