@@ -199,16 +199,23 @@ fn layer_norm(
         with_f32(gb.1, |b| {
             out.par_chunks_exact_mut(d)
                 .zip(x.par_chunks_exact(d))
-                .for_each(|(o, r)| {
-                    let mean = sum(r.iter().copied()) / d as f32;
-                    let var = sum(r.iter().map(|v| (v - mean) * (v - mean))) / d as f32;
-                    let inv = 1.0 / (var + eps).sqrt();
-                    for j in 0..d {
-                        o[j] = (r[j] - mean) * inv * g[j] + b[j];
-                    }
-                })
+                .for_each(|(o, r)| layer_norm_row(o, r, g, b, eps))
         })
     })?
+}
+
+girl_traits::simd_fn! {
+    /// One row of [`layer_norm`].
+    fn layer_norm_row(o: &mut [f32], r: &[f32], g: &[f32], b: &[f32], eps: f32) {
+        let d = r.len();
+        let mean = sum(r.iter().copied()) / d as f32;
+        let var = sum(r.iter().map(|v| (v - mean) * (v - mean))) / d as f32;
+        let inv = 1.0 / (var + eps).sqrt();
+        let (o, g, b) = (&mut o[..d], &g[..d], &b[..d]);
+        for j in 0..d {
+            o[j] = (r[j] - mean) * inv * g[j] + b[j];
+        }
+    }
 }
 
 /// `erf` as a rational function on [−4, 4] (Eigen's float `erf`, a few ulp; |erf| rounds to 1
@@ -235,13 +242,19 @@ fn erf(x: f32) -> f32 {
 fn gelu_bias(x: &mut [f32], b: &Tensor) -> Result<()> {
     with_f32(b, |b| {
         let n = b.len();
-        x.par_chunks_exact_mut(n).for_each(|row| {
-            for (v, bj) in row.iter_mut().zip(b) {
-                let u = *v + bj;
-                *v = 0.5 * u * (1.0 + erf(u * std::f32::consts::FRAC_1_SQRT_2));
-            }
-        })
+        x.par_chunks_exact_mut(n)
+            .for_each(|row| gelu_bias_row(row, b))
     })
+}
+
+girl_traits::simd_fn! {
+    /// One row of [`gelu_bias`].
+    fn gelu_bias_row(row: &mut [f32], b: &[f32]) {
+        for (v, bj) in row.iter_mut().zip(b) {
+            let u = *v + bj;
+            *v = 0.5 * u * (1.0 + erf(u * std::f32::consts::FRAC_1_SQRT_2));
+        }
+    }
 }
 
 /// `x += ls ⊙ (a + b)` row by row (`ls` and `b` have one entry per column).
@@ -251,26 +264,32 @@ fn residual(x: &mut [f32], a: &[f32], b: &Tensor, ls: &Tensor) -> Result<()> {
             let d = ls.len();
             x.par_chunks_exact_mut(d)
                 .zip(a.par_chunks_exact(d))
-                .for_each(|(xr, ar)| {
-                    for j in 0..d {
-                        xr[j] += ls[j] * (ar[j] + b[j]);
-                    }
-                })
+                .for_each(|(xr, ar)| residual_row(xr, ar, b, ls))
         })
     })?
 }
 
-/// Softmax of each row of `s [rows, t]` in place.
-fn softmax_rows(s: &mut [f32], t: usize) {
-    for row in s.chunks_exact_mut(t) {
-        let max = row.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-        let mut sum = 0.0;
-        for v in row.iter_mut() {
-            *v = (*v - max).exp();
-            sum += *v;
+girl_traits::simd_fn! {
+    /// One row of [`residual`].
+    fn residual_row(xr: &mut [f32], ar: &[f32], b: &[f32], ls: &[f32]) {
+        let d = xr.len();
+        let (ar, b, ls) = (&ar[..d], &b[..d], &ls[..d]);
+        for j in 0..d {
+            xr[j] += ls[j] * (ar[j] + b[j]);
         }
-        let inv = 1.0 / sum;
-        row.iter_mut().for_each(|v| *v *= inv);
+    }
+}
+
+girl_traits::simd_fn! {
+    /// Softmax of each row of `s [rows, t]` in place (the polynomial `exp` of
+    /// `girl_traits::simd`, relative error below 2·10⁻⁷).
+    fn softmax_rows(s: &mut [f32], t: usize) {
+        for row in s.chunks_exact_mut(t) {
+            let max = row.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+            row.iter_mut().for_each(|v| *v = girl_traits::simd::exp(*v - max));
+            let inv = 1.0 / sum(row.iter().copied());
+            row.iter_mut().for_each(|v| *v *= inv);
+        }
     }
 }
 

@@ -20,6 +20,7 @@ pub mod nn;
 mod noise;
 mod prior;
 pub mod runtime;
+pub mod simd;
 mod space;
 pub mod testing;
 mod trust;
