@@ -161,7 +161,10 @@ impl Rssm {
         let cond = self.condition(&c, task_of.as_deref())?;
         let members = self.prior().members_at(&h, &cond)?; // [K, N, d]
         let q = post.dist.reshape_batch(&[n])?;
-        let sig = cfg.loss.signals.signals(&q, &members, noise)?;
+        let sig =
+            cfg.loss
+                .signals
+                .signals_given_drift(member_kl(&q, &members)?, &q, &members, noise)?;
 
         let betas: Vec<f32> = match &batch.tasks {
             Some(ts) => ts
