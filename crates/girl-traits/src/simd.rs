@@ -1,4 +1,4 @@
-//! Vectorisable element-wise math for CPU kernels: a branch-free `exp` and [`simd_fn!`], which
+//! Vectorisable element-wise math for CPU kernels: a branch-free `exp` and [`simd_fn!`](crate::simd_fn), which
 //! compiles a loop for AVX-512, AVX2 + FMA and the baseline and picks the widest at run time.
 //! The workspace builds for baseline x86-64 (so that its binaries run on any x86-64 CPU); without
 //! this, the element-wise loops of the fused CPU ops get 4-wide SSE2 code.
