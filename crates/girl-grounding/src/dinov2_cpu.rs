@@ -44,54 +44,10 @@ fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
     Ok(f(&all[start..start + layout.shape().elem_count()]))
 }
 
-/// A row-major matrix view: element `(i, j)` at `data[i · row_stride + j · col_stride]`.
-#[derive(Clone, Copy)]
-struct View<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    row_stride: usize,
-    col_stride: usize,
-}
+/// The matrix views of the GEMMs (`girl_traits::simd::MatRef`).
+use girl_traits::simd::MatRef as View;
 
-impl<'a> View<'a> {
-    /// A contiguous `rows × cols` matrix.
-    fn dense(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        Self::strided(data, rows, cols, cols)
-    }
-
-    /// `rows × cols` with rows `row_stride` apart.
-    fn strided(data: &'a [f32], rows: usize, cols: usize, row_stride: usize) -> Self {
-        Self {
-            data,
-            rows,
-            cols,
-            row_stride,
-            col_stride: 1,
-        }
-    }
-
-    /// The transpose (no copy).
-    fn t(self) -> Self {
-        Self {
-            rows: self.cols,
-            cols: self.rows,
-            row_stride: self.col_stride,
-            col_stride: self.row_stride,
-            ..self
-        }
-    }
-
-    /// Whether every element lies inside `data`.
-    fn in_bounds(&self) -> bool {
-        self.rows == 0
-            || self.cols == 0
-            || (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride
-                < self.data.len()
-    }
-}
-
-/// `dst [m, n] (row stride dst_rs) = [dst +] scale · lhs · rhs`.
+/// `dst [m, n] (row stride dst_rs) = [dst +] scale · lhs · rhs` (`girl_traits::simd::gemm`).
 fn gemm(
     dst: &mut [f32],
     dst_rs: usize,
@@ -100,49 +56,10 @@ fn gemm(
     accumulate: bool,
     scale: f32,
     parallel: bool,
-) {
-    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
-    assert!(
-        rhs.rows == k
-            && lhs.in_bounds()
-            && rhs.in_bounds()
-            && (m == 0 || n == 0 || (m - 1) * dst_rs + n <= dst.len()),
-        "gemm operands out of bounds"
-    );
-    if m == 0 || n == 0 {
-        return;
-    }
-    let par = if parallel {
-        gemm::Parallelism::Rayon(rayon::current_num_threads())
-    } else {
-        gemm::Parallelism::None
-    };
-    // SAFETY: the assertion above keeps every element the kernel reads or writes inside the
-    // three slices; `dst` is borrowed mutably, so it aliases neither operand.
-    #[allow(unsafe_code)]
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            dst_rs as isize,
-            accumulate,
-            lhs.data.as_ptr(),
-            lhs.col_stride as isize,
-            lhs.row_stride as isize,
-            rhs.data.as_ptr(),
-            rhs.col_stride as isize,
-            rhs.row_stride as isize,
-            1.0,
-            scale,
-            false,
-            false,
-            false,
-            par,
-        )
-    }
+) -> Result<()> {
+    Ok(girl_traits::simd::gemm(
+        dst, dst_rs, lhs, rhs, accumulate, scale, parallel,
+    )?)
 }
 
 /// `out [m, n] = x [m, k] · w [k, n]` (the bias is added by the pass that follows).
@@ -163,7 +80,7 @@ fn product(
     with_f32(w, |w| {
         let (lhs, rhs) = (View::dense(&x[..m * k], m, k), View::dense(w, k, n));
         gemm(out, n, lhs, rhs, accumulate, 1.0, true)
-    })
+    })?
 }
 
 /// `out [m, n] = x [m, k] · w [k, n] + b [n]`.
@@ -303,13 +220,13 @@ fn attention(
     heads: usize,
     q_rows: usize,
     out: &mut [f32],
-) {
+) -> Result<()> {
     let dh = d / heads;
     let scale = (dh as f32).powf(-0.5);
     out[..n * q_rows * d]
         .par_chunks_exact_mut(q_rows * d)
         .enumerate()
-        .for_each(|(img, o)| {
+        .try_for_each(|(img, o)| {
             let base = img * t * 3 * d;
             let mut s = vec![0f32; q_rows * t];
             for h in 0..heads {
@@ -317,7 +234,7 @@ fn attention(
                     View::strided(&qkv[base + off + h * dh..], rows, dh, 3 * d)
                 };
                 let (q, k, v) = (view(0, q_rows), view(d, t), view(2 * d, t));
-                gemm(&mut s, t, q, k.t(), false, scale, false);
+                gemm(&mut s, t, q, k.t(), false, scale, false)?;
                 softmax_rows(&mut s, t);
                 gemm(
                     &mut o[h * dh..],
@@ -327,9 +244,10 @@ fn attention(
                     false,
                     1.0,
                     false,
-                );
+                )?;
             }
-        });
+            Ok(())
+        })
 }
 
 /// Runs the layers on `tokens` (`[n, t, d]`, embeddings with CLS and positions) and returns
@@ -358,7 +276,7 @@ pub(crate) fn cls_forward(
         layer_norm(&x, d, l.norm1, eps, &mut h)?;
         dense(&h, rows, d, l.qkv, &mut qkv)?;
         let q_rows = if last { 1 } else { t };
-        attention(&qkv, n, t, d, heads, q_rows, &mut att);
+        attention(&qkv, n, t, d, heads, q_rows, &mut att)?;
         if last {
             // only the CLS rows go on: keep them, compacted
             x = x

@@ -1,48 +1,13 @@
-//! CPU building blocks of the fused ops ([`crate::recur`], [`crate::dense`]): a strided GEMM on
-//! the `gemm` crate (the kernels behind candle's CPU matmul), branch-free activations that
-//! vectorise, and slice helpers.
+//! CPU building blocks of the fused ops ([`crate::recur`], [`crate::dense`], [`crate::heads`],
+//! [`crate::kl`]): GEMM entry points over `girl_traits::simd::gemm`, branch-free activations
+//! that vectorise, and slice helpers.
 
 use candle_core::{CpuStorage, Layout, Storage, Tensor};
 pub(crate) use girl_traits::simd::exp;
 pub(crate) use girl_traits::simd_fn;
 
-/// A row-major or strided matrix view of a slice: element (i, j) is `data[i·rs + j·cs]`.
-#[derive(Clone, Copy)]
-pub(crate) struct Mat<'a> {
-    pub data: &'a [f32],
-    pub rows: usize,
-    pub cols: usize,
-    pub rs: usize,
-    pub cs: usize,
-}
-
-impl<'a> Mat<'a> {
-    pub(crate) fn new(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        Self {
-            data,
-            rows,
-            cols,
-            rs: cols,
-            cs: 1,
-        }
-    }
-
-    pub(crate) fn t(self) -> Self {
-        Self {
-            data: self.data,
-            rows: self.cols,
-            cols: self.rows,
-            rs: self.cs,
-            cs: self.rs,
-        }
-    }
-
-    fn in_bounds(&self) -> bool {
-        self.rows == 0
-            || self.cols == 0
-            || (self.rows - 1) * self.rs + (self.cols - 1) * self.cs < self.data.len()
-    }
-}
+/// The matrix views the kernels' GEMMs read (`girl_traits::simd::MatRef`).
+pub(crate) use girl_traits::simd::MatRef as Mat;
 
 /// `dst [m, n] (+)= lhs [m, k] · rhs [k, n]`, `dst` row-major with row stride `n`; large
 /// products run on candle's thread count.
@@ -77,59 +42,8 @@ pub(crate) fn gemm_into(
     accumulate: bool,
     parallel: bool,
 ) -> candle_core::Result<()> {
-    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
-    let dst_fits = m == 0 || n == 0 || (dst_rs >= n && (m - 1) * dst_rs + n <= dst.len());
-    if rhs.rows != k || !lhs.in_bounds() || !rhs.in_bounds() || !dst_fits {
-        candle_core::bail!(
-            "fused op: GEMM operands out of bounds ({m}×{k} · {}×{n})",
-            rhs.rows
-        )
-    }
-    if m == 0 || n == 0 {
-        return Ok(());
-    }
-    if k == 0 {
-        if !accumulate {
-            for row in 0..m {
-                dst[row * dst_rs..row * dst_rs + n].fill(0.0);
-            }
-        }
-        return Ok(());
-    }
-    let threads = candle_core::utils::get_num_threads();
-    let par = if parallel && threads > 1 && m * n * k >= 1 << 25 {
-        gemm::Parallelism::Rayon(threads)
-    } else {
-        gemm::Parallelism::None
-    };
-    // SAFETY: the checks above keep every element the kernel reads inside `lhs.data` and
-    // `rhs.data` and every element it writes, `(i, j) ↦ i·dst_rs + j`, inside `dst`; `dst` is borrowed mutably,
-    // so it aliases neither operand.
-    #[allow(unsafe_code)]
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            dst_rs as isize,
-            accumulate,
-            lhs.data.as_ptr(),
-            lhs.cs as isize,
-            lhs.rs as isize,
-            rhs.data.as_ptr(),
-            rhs.cs as isize,
-            rhs.rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            par,
-        )
-    }
-    Ok(())
+    girl_traits::simd::gemm(dst, dst_rs, lhs, rhs, accumulate, 1.0, parallel)
+        .map_err(|e| candle_core::Error::Msg(format!("fused op: {e}")))
 }
 
 #[inline(always)]
@@ -248,7 +162,7 @@ pub(crate) fn gemm_split(
     }
     let half = (n / 2).div_ceil(16) * 16;
     let right = Mat {
-        data: rhs.data.get(half * rhs.cs..).unwrap_or(&[]),
+        data: rhs.data.get(half * rhs.col_stride..).unwrap_or(&[]),
         cols: n - half,
         ..rhs
     };
@@ -278,4 +192,18 @@ pub(crate) fn gemm_split(
         row[half..].copy_from_slice(rr);
     }
     a.and(b)
+}
+
+/// The largest elementwise difference of two tensors of one shape, relative to the largest
+/// magnitude in `reference` (the fused ops' tests compare against candle-op paths with it).
+#[cfg(test)]
+pub(crate) fn max_rel_diff(got: &Tensor, reference: &Tensor) -> f32 {
+    let a = got.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let b = reference.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    assert_eq!(a.len(), b.len(), "tensors of different sizes");
+    let scale = b.iter().map(|v| v.abs()).fold(1e-6f32, f32::max);
+    a.iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs() / scale)
+        .fold(0.0, f32::max)
 }

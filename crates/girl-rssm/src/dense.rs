@@ -98,7 +98,7 @@ impl Dense {
                 row.copy_from_slice(b);
             }
         }
-        gemm(&mut y, Mat::new(x, n, k), Mat::new(w, k, m), true)?;
+        gemm(&mut y, Mat::dense(x, n, k), Mat::dense(w, k, m), true)?;
         if self.act != DenseAct::Identity {
             let act = self.act;
             y.par_chunks_mut(PAR_MIN).for_each(|c| activate(act, c));
@@ -148,8 +148,8 @@ impl Dense {
         let grad_x = |dx: &mut Vec<f32>| {
             gemm_on(
                 dx,
-                Mat::new(dv, n, m),
-                Mat::new(ws, k, m).t(),
+                Mat::dense(dv, n, m),
+                Mat::dense(ws, k, m).t(),
                 false,
                 !side_by_side,
             )
@@ -157,8 +157,8 @@ impl Dense {
         let grad_w = |dw: &mut Vec<f32>| {
             gemm_on(
                 dw,
-                Mat::new(xs, n, k).t(),
-                Mat::new(dv, n, m),
+                Mat::dense(xs, n, k).t(),
+                Mat::dense(dv, n, m),
                 false,
                 !side_by_side,
             )

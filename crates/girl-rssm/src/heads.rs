@@ -58,8 +58,8 @@ fn block(data: &[f32], rows: usize, width: usize, members: usize, m: usize) -> M
         data: &data[m * width..end.max(m * width)],
         rows,
         cols: width,
-        rs: stride,
-        cs: 1,
+        row_stride: stride,
+        col_stride: 1,
     }
 }
 
@@ -91,9 +91,9 @@ impl CustomOp3 for PriorHeads {
             for row in y.chunks_exact_mut(2 * d) {
                 row.copy_from_slice(b2);
             }
-            let w2 = Mat::new(&w[m * hid * 2 * d..(m + 1) * hid * 2 * d], hid, 2 * d);
+            let w2 = Mat::dense(&w[m * hid * 2 * d..(m + 1) * hid * 2 * d], hid, 2 * d);
             gemm(y, block(hidden, n, hid, k, m), w2, true)?;
-            let wg = Mat::new(&w[o[2] + m * dg * d..o[2] + (m + 1) * dg * d], dg, d);
+            let wg = Mat::dense(&w[o[2] + m * dg * d..o[2] + (m + 1) * dg * d], dg, d);
             gemm(&mut residual, block(gate, n, dg, k, m), wg, false)?;
             for (row, res) in y.chunks_exact_mut(2 * d).zip(residual.chunks_exact(d)) {
                 let (mean, std) = row.split_at_mut(d);
@@ -162,8 +162,8 @@ impl CustomOp3 for PriorHeads {
                 gemm_into(
                     &mut dhidden[m * hid..],
                     k * hid,
-                    Mat::new(dr, n, 2 * d),
-                    Mat::new(w2, hid, 2 * d).t(),
+                    Mat::dense(dr, n, 2 * d),
+                    Mat::dense(w2, hid, 2 * d).t(),
                     false,
                     true,
                 )?;
@@ -172,7 +172,7 @@ impl CustomOp3 for PriorHeads {
             gemm(
                 &mut dw[m * hid * 2 * d..(m + 1) * hid * 2 * d],
                 block(hid_v, n, hid, k, m).t(),
-                Mat::new(dr, n, 2 * d),
+                Mat::dense(dr, n, 2 * d),
                 false,
             )?;
             crate::cpu::col_sums(&mut dw[o[1] + m * 2 * d..o[1] + (m + 1) * 2 * d], dr);
@@ -184,8 +184,8 @@ impl CustomOp3 for PriorHeads {
                 gemm_into(
                     &mut dgate[m * dg..],
                     k * dg,
-                    Mat::new(&dmean, n, d),
-                    Mat::new(wg, dg, d).t(),
+                    Mat::dense(&dmean, n, d),
+                    Mat::dense(wg, dg, d).t(),
                     false,
                     true,
                 )?;
@@ -193,7 +193,7 @@ impl CustomOp3 for PriorHeads {
             gemm(
                 &mut dw[o[2] + m * dg * d..o[2] + (m + 1) * dg * d],
                 block(gate_v, n, dg, k, m).t(),
-                Mat::new(&dmean, n, d),
+                Mat::dense(&dmean, n, d),
                 false,
             )?;
         }

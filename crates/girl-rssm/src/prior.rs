@@ -131,15 +131,7 @@ mod tests {
 
     use crate::{ObsConfig, Rssm, RssmConfig};
 
-    fn max_rel(a: &candle_core::Tensor, b: &candle_core::Tensor) -> f32 {
-        let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let scale = b.iter().map(|v| v.abs()).fold(1e-6f32, f32::max);
-        a.iter()
-            .zip(&b)
-            .map(|(x, y)| (x - y).abs() / scale)
-            .fold(0.0, f32::max)
-    }
+    use crate::cpu::max_rel_diff as max_rel;
 
     /// The fused heads and the candle-op heads give the same members and the same gradients
     /// for h, c and every prior variable.

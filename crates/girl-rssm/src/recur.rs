@@ -214,11 +214,11 @@ impl CustomOp3 for PosteriorRoll {
         let w = slice(s1, l1, "weights", o[6])?;
         let embed = slice(s2, l2, "embedding term", b * t * hid)?;
         let data = slice(s3, l3, "noise, mask and actions", b * t * dw)?;
-        let w_gru = Mat::new(&w[o[0]..o[1]], xw, 3 * n);
+        let w_gru = Mat::dense(&w[o[0]..o[1]], xw, 3 * n);
         let b_gru = &w[o[1]..o[2]];
-        let w_ph = Mat::new(&w[o[2]..o[3]], n, hid);
+        let w_ph = Mat::dense(&w[o[2]..o[3]], n, hid);
         let b_ph = &w[o[3]..o[4]];
-        let w_po = Mat::new(&w[o[4]..o[5]], hid, 2 * d);
+        let w_po = Mat::dense(&w[o[4]..o[5]], hid, 2 * d);
         let b_po = &w[o[5]..o[6]];
 
         let mut sv = Saved {
@@ -262,7 +262,7 @@ impl CustomOp3 for PosteriorRoll {
                 gr.copy_from_slice(b_gru);
             }
             let xs = &sv.x[ti * b * xw..(ti + 1) * b * xw];
-            gemm_split(&mut g, Mat::new(xs, b, xw), w_gru, true)?;
+            gemm_split(&mut g, Mat::dense(xs, b, xw), w_gru, true)?;
             // the gates and h_t
             let (gates, h) = (
                 &mut sv.gates[ti * 4 * plane..(ti + 1) * 4 * plane],
@@ -294,7 +294,7 @@ impl CustomOp3 for PosteriorRoll {
             }
             gemm_split(
                 q,
-                Mat::new(&sv.h[ti * plane..(ti + 1) * plane], b, n),
+                Mat::dense(&sv.h[ti * plane..(ti + 1) * plane], b, n),
                 w_ph,
                 true,
             )?;
@@ -303,7 +303,7 @@ impl CustomOp3 for PosteriorRoll {
             for rr in raw.chunks_exact_mut(2 * d) {
                 rr.copy_from_slice(b_po);
             }
-            gemm(&mut raw, Mat::new(q, b, hid), w_po, true)?;
+            gemm(&mut raw, Mat::dense(q, b, hid), w_po, true)?;
             for bi in 0..b {
                 let row = ti * b + bi;
                 for j in 0..d {
@@ -365,9 +365,9 @@ impl CustomOp3 for PosteriorRoll {
         let w_ph_t = transpose(&w[o[2]..o[3]], n, hid);
         let w_po_t = transpose(&w[o[4]..o[5]], hid, 2 * d);
         let (w_zh_t, w_ph_t, w_po_t) = (
-            Mat::new(&w_zh_t, 3 * n, d + n),
-            Mat::new(&w_ph_t, hid, n),
-            Mat::new(&w_po_t, 2 * d, hid),
+            Mat::dense(&w_zh_t, 3 * n, d + n),
+            Mat::dense(&w_ph_t, hid, n),
+            Mat::dense(&w_po_t, 2 * d, hid),
         );
 
         let mut dg = vec![0.0f32; t * b * 3 * n];
@@ -397,7 +397,7 @@ impl CustomOp3 for PosteriorRoll {
             let dqs = &mut dq[ti * b * hid..(ti + 1) * b * hid];
             gemm(
                 dqs,
-                Mat::new(&draw[ti * b * 2 * d..(ti + 1) * b * 2 * d], b, 2 * d),
+                Mat::dense(&draw[ti * b * 2 * d..(ti + 1) * b * 2 * d], b, 2 * d),
                 w_po_t,
                 false,
             )?;
@@ -410,7 +410,7 @@ impl CustomOp3 for PosteriorRoll {
                     dh[bi * n + j] = go[j] + dh_next[bi * n + j];
                 }
             }
-            gemm_split(&mut dh, Mat::new(dqs, b, hid), w_ph_t, true)?;
+            gemm_split(&mut dh, Mat::dense(dqs, b, hid), w_ph_t, true)?;
             // the GRU cell
             let gates = &sv.gates[ti * 4 * plane..(ti + 1) * 4 * plane];
             let (rs, gcs, cands, us) = (
@@ -442,7 +442,7 @@ impl CustomOp3 for PosteriorRoll {
             // [dz, dh] = dg·W_zhᵀ; the state gradients flow to step t − 1 through the mask
             gemm_split(
                 &mut dx,
-                Mat::new(&dg[ti * b * 3 * n..(ti + 1) * b * 3 * n], b, 3 * n),
+                Mat::dense(&dg[ti * b * 3 * n..(ti + 1) * b * 3 * n], b, 3 * n),
                 w_zh_t,
                 false,
             )?;
@@ -468,20 +468,20 @@ impl CustomOp3 for PosteriorRoll {
             let (dw_po, db_po) = rest.split_at_mut(o[5] - o[4]);
             gemm(
                 dw_gru,
-                Mat::new(&sv.x, rows, xw).t(),
-                Mat::new(&dg, rows, 3 * n),
+                Mat::dense(&sv.x, rows, xw).t(),
+                Mat::dense(&dg, rows, 3 * n),
                 false,
             )?;
             gemm(
                 dw_ph,
-                Mat::new(&sv.h, rows, n).t(),
-                Mat::new(&dq, rows, hid),
+                Mat::dense(&sv.h, rows, n).t(),
+                Mat::dense(&dq, rows, hid),
                 false,
             )?;
             gemm(
                 dw_po,
-                Mat::new(&sv.q, rows, hid).t(),
-                Mat::new(&draw, rows, 2 * d),
+                Mat::dense(&sv.q, rows, hid).t(),
+                Mat::dense(&draw, rows, 2 * d),
                 false,
             )?;
             col_sums(db_gru, &dg);
@@ -514,16 +514,7 @@ mod tests {
     use crate::model::RollPath;
     use crate::{ObsConfig, Posterior, Rssm, RssmConfig};
 
-    fn max_rel(a: &Tensor, b: &Tensor) -> f32 {
-        let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        assert_eq!(a.len(), b.len());
-        let scale = a.iter().map(|v| v.abs()).fold(1e-6f32, f32::max);
-        a.iter()
-            .zip(&b)
-            .map(|(x, y)| (x - y).abs() / scale)
-            .fold(0.0, f32::max)
-    }
+    use crate::cpu::max_rel_diff as max_rel;
 
     /// The fused op and the loop of candle ops give the same outputs and the same gradient for
     /// every variable and for the embedding, with episode starts inside the sequences.
