@@ -207,3 +207,355 @@ pub(crate) fn max_rel_diff(got: &Tensor, reference: &Tensor) -> f32 {
         .map(|(x, y)| (x - y).abs() / scale)
         .fold(0.0, f32::max)
 }
+
+/// A right operand `W [k, n]` packed once for [`gemm_packed`]: column panels of 64, each
+/// `[k][64]` contiguous (the last one zero-padded). The recurrence multiplies the same weights
+/// by a 50-row left operand at every step; the `gemm` crate repacks them on every call.
+pub(crate) struct Packed {
+    k: usize,
+    n: usize,
+    panels: Vec<f32>,
+}
+
+/// Panel width of [`Packed`]: four AVX-512 registers.
+const PANEL: usize = 64;
+
+impl Packed {
+    /// Packs any (strided or transposed) view.
+    pub(crate) fn new(w: Mat<'_>) -> Self {
+        let (k, n) = (w.rows, w.cols);
+        let count = n.div_ceil(PANEL);
+        let mut panels = vec![0.0f32; count * k * PANEL];
+        for (p, panel) in panels.chunks_exact_mut(k * PANEL).enumerate() {
+            let c0 = p * PANEL;
+            let width = PANEL.min(n - c0);
+            for (kk, row) in panel.chunks_exact_mut(PANEL).enumerate() {
+                for (c, v) in row[..width].iter_mut().enumerate() {
+                    *v = w.data[kk * w.row_stride + (c0 + c) * w.col_stride];
+                }
+            }
+        }
+        Self { k, n, panels }
+    }
+}
+
+/// One AVX-512 register's worth of a panel row, passed by value so that the accumulators of
+/// a tile stay in registers.
+#[derive(Clone, Copy)]
+struct V([f32; 16]);
+
+impl V {
+    #[inline(always)]
+    fn fma(self, x: f32, w: &[f32]) -> V {
+        let mut out = self.0;
+        for (o, &wv) in out.iter_mut().zip(w) {
+            *o = x.mul_add(wv, *o);
+        }
+        V(out)
+    }
+}
+
+/// Writes (or adds) a tile row of accumulators into `out` (at most 64 columns).
+#[inline(always)]
+fn store(out: &mut [f32], acc: [V; 4], accumulate: bool) {
+    for (chunk, v) in out.chunks_mut(16).zip(acc) {
+        if accumulate {
+            chunk.iter_mut().zip(v.0).for_each(|(o, a)| *o += a);
+        } else {
+            chunk.copy_from_slice(&v.0[..chunk.len()]);
+        }
+    }
+}
+
+/// Four rows of `x` times one panel: 16 accumulator registers over the whole inner dimension.
+#[inline(always)]
+fn tile4(out: [&mut [f32]; 4], rows: [&[f32]; 4], panel: &[f32], accumulate: bool) {
+    let z = V([0.0; 16]);
+    let (mut a0, mut a1, mut a2, mut a3) = ([z; 4], [z; 4], [z; 4], [z; 4]);
+    let [r0, r1, r2, r3] = rows;
+    for ((((w, &x0), &x1), &x2), &x3) in panel.chunks_exact(PANEL).zip(r0).zip(r1).zip(r2).zip(r3) {
+        let (w0, w1, w2, w3) = (&w[..16], &w[16..32], &w[32..48], &w[48..64]);
+        a0 = [
+            a0[0].fma(x0, w0),
+            a0[1].fma(x0, w1),
+            a0[2].fma(x0, w2),
+            a0[3].fma(x0, w3),
+        ];
+        a1 = [
+            a1[0].fma(x1, w0),
+            a1[1].fma(x1, w1),
+            a1[2].fma(x1, w2),
+            a1[3].fma(x1, w3),
+        ];
+        a2 = [
+            a2[0].fma(x2, w0),
+            a2[1].fma(x2, w1),
+            a2[2].fma(x2, w2),
+            a2[3].fma(x2, w3),
+        ];
+        a3 = [
+            a3[0].fma(x3, w0),
+            a3[1].fma(x3, w1),
+            a3[2].fma(x3, w2),
+            a3[3].fma(x3, w3),
+        ];
+    }
+    let [o0, o1, o2, o3] = out;
+    store(o0, a0, accumulate);
+    store(o1, a1, accumulate);
+    store(o2, a2, accumulate);
+    store(o3, a3, accumulate);
+}
+
+/// One row of `x` times one panel.
+#[inline(always)]
+fn tile1(out: &mut [f32], row: &[f32], panel: &[f32], accumulate: bool) {
+    let z = V([0.0; 16]);
+    let mut a = [z; 4];
+    for (w, &x) in panel.chunks_exact(PANEL).zip(row) {
+        a = [
+            a[0].fma(x, &w[..16]),
+            a[1].fma(x, &w[16..32]),
+            a[2].fma(x, &w[32..48]),
+            a[3].fma(x, &w[48..64]),
+        ];
+    }
+    store(out, a, accumulate);
+}
+
+/// `dst [m, n] (+)= x [m, k] · W` over the panels `panels` of `w`, `dst` row stride `dst_rs`.
+#[inline(always)]
+fn packed_body(
+    dst: &mut [f32],
+    dst_rs: usize,
+    x: &[f32],
+    w: &Packed,
+    panels: std::ops::Range<usize>,
+    col_offset: usize,
+    accumulate: bool,
+) {
+    let k = w.k;
+    let m = x.len() / k.max(1);
+    for p in panels {
+        let panel = &w.panels[p * k * PANEL..(p + 1) * k * PANEL];
+        let c0 = p * PANEL - col_offset;
+        let width = PANEL.min(w.n - p * PANEL);
+        let span = c0..c0 + width;
+        let mut r = 0;
+        while r + 4 <= m {
+            let rows = [0, 1, 2, 3].map(|i| &x[(r + i) * k..(r + i + 1) * k]);
+            let block = &mut dst[r * dst_rs..];
+            let (d0, rest) = block.split_at_mut(dst_rs);
+            let (d1, rest) = rest.split_at_mut(dst_rs);
+            let (d2, d3) = rest.split_at_mut(dst_rs);
+            let out = [
+                &mut d0[span.clone()],
+                &mut d1[span.clone()],
+                &mut d2[span.clone()],
+                &mut d3[span.clone()],
+            ];
+            tile4(out, rows, panel, accumulate);
+            r += 4;
+        }
+        while r < m {
+            let out = &mut dst[r * dst_rs + c0..r * dst_rs + c0 + width];
+            tile1(out, &x[r * k..(r + 1) * k], panel, accumulate);
+            r += 1;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+fn packed_v4(
+    dst: &mut [f32],
+    dst_rs: usize,
+    x: &[f32],
+    w: &Packed,
+    panels: std::ops::Range<usize>,
+    col_offset: usize,
+    accumulate: bool,
+) {
+    packed_body(dst, dst_rs, x, w, panels, col_offset, accumulate)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn packed_v3(
+    dst: &mut [f32],
+    dst_rs: usize,
+    x: &[f32],
+    w: &Packed,
+    panels: std::ops::Range<usize>,
+    col_offset: usize,
+    accumulate: bool,
+) {
+    packed_body(dst, dst_rs, x, w, panels, col_offset, accumulate)
+}
+
+/// Which packed kernel this CPU runs: `Some(true)` AVX-512, `Some(false)` AVX2 + FMA, `None`
+/// neither (the products then go through the `gemm` crate: without FMA the kernel's `mul_add`
+/// would be a library call per element).
+fn packed_kernel() -> Option<bool> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return Some(true);
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            return Some(false);
+        }
+    }
+    None
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_packed(
+    v4: bool,
+    dst: &mut [f32],
+    dst_rs: usize,
+    x: &[f32],
+    w: &Packed,
+    panels: std::ops::Range<usize>,
+    col_offset: usize,
+    accumulate: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SAFETY: `packed_kernel` found the features each variant is compiled for.
+        #[allow(unsafe_code)]
+        unsafe {
+            if v4 {
+                packed_v4(dst, dst_rs, x, w, panels, col_offset, accumulate)
+            } else {
+                packed_v3(dst, dst_rs, x, w, panels, col_offset, accumulate)
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = v4;
+        packed_body(dst, dst_rs, x, w, panels, col_offset, accumulate)
+    }
+}
+
+/// `dst [m, n] (+)= x [m, k] · W` for a contiguous row-major `x` and packed `W`: the panels are
+/// split in two halves computed side by side, each into its own block (column blocks of one
+/// row-major matrix interleave) and copied back. Falls back to [`gemm_split`] on CPUs without
+/// FMA (`w_view` is the same `W` unpacked).
+pub(crate) fn gemm_packed(
+    dst: &mut [f32],
+    x: Mat<'_>,
+    w: &Packed,
+    w_view: Mat<'_>,
+    accumulate: bool,
+) -> candle_core::Result<()> {
+    let (m, k, n) = (x.rows, x.cols, w.n);
+    let contiguous = x.col_stride == 1 && x.row_stride == k && x.data.len() >= m * k;
+    let Some(v4) = packed_kernel().filter(|_| contiguous && k == w.k && dst.len() >= m * n) else {
+        return gemm_split(dst, x, w_view, accumulate);
+    };
+    let xs = &x.data[..m * k];
+    let count = n.div_ceil(PANEL);
+    if count < 2 || candle_core::utils::get_num_threads() < 2 {
+        run_packed(v4, dst, n, xs, w, 0..count, 0, accumulate);
+        return Ok(());
+    }
+    let half = count / 2;
+    let (left_cols, right_cols) = (half * PANEL, n - half * PANEL);
+    let block = |c0: usize, width: usize| -> Vec<f32> {
+        let mut v = vec![0.0f32; m * width];
+        if accumulate {
+            for (dst_row, src_row) in v.chunks_exact_mut(width).zip(dst.chunks_exact(n)) {
+                dst_row.copy_from_slice(&src_row[c0..c0 + width]);
+            }
+        }
+        v
+    };
+    let (mut l, mut r) = (block(0, left_cols), block(left_cols, right_cols));
+    rayon::join(
+        || run_packed(v4, &mut l, left_cols, xs, w, 0..half, 0, accumulate),
+        || {
+            run_packed(
+                v4,
+                &mut r,
+                right_cols,
+                xs,
+                w,
+                half..count,
+                left_cols,
+                accumulate,
+            )
+        },
+    );
+    for ((row, lr), rr) in dst
+        .chunks_exact_mut(n)
+        .zip(l.chunks_exact(left_cols))
+        .zip(r.chunks_exact(right_cols))
+    {
+        row[..left_cols].copy_from_slice(lr);
+        row[left_cols..].copy_from_slice(rr);
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod packed_tests {
+    use super::*;
+
+    /// The packed kernel equals the `gemm` crate, for widths that are not multiples of a
+    /// panel, rows not multiples of the 4-row tile, and both write modes.
+    #[test]
+    fn packed_product_matches_gemm() {
+        for &(m, k, n) in &[(7, 13, 150), (50, 31, 64), (3, 5, 1), (5, 70, 200)] {
+            let x: Vec<f32> = (0..m * k)
+                .map(|i| ((i * 7) % 13) as f32 / 6.0 - 1.0)
+                .collect();
+            let w: Vec<f32> = (0..k * n)
+                .map(|i| ((i * 5) % 11) as f32 / 5.0 - 1.0)
+                .collect();
+            let wv = Mat::dense(&w, k, n);
+            let packed = Packed::new(wv);
+            for accumulate in [false, true] {
+                let init: Vec<f32> = (0..m * n).map(|i| (i % 3) as f32).collect();
+                let (mut a, mut b) = (init.clone(), init);
+                gemm_packed(&mut a, Mat::dense(&x, m, k), &packed, wv, accumulate).unwrap();
+                gemm(&mut b, Mat::dense(&x, m, k), wv, accumulate).unwrap();
+                for (p, q) in a.iter().zip(&b) {
+                    assert!(
+                        (p - q).abs() < 1e-4 * (1.0 + q.abs()),
+                        "{m}×{k}×{n}: {p} vs {q}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// Timing of the recurrence's largest product, packed against the `gemm` crate (run with
+    /// `--ignored --nocapture`; not a timed test).
+    #[test]
+    #[ignore]
+    fn packed_product_speed() {
+        let (m, k, n) = (50, 548, 1536);
+        let x = vec![0.5f32; m * k];
+        let w = vec![0.25f32; k * n];
+        let wv = Mat::dense(&w, k, n);
+        let packed = Packed::new(wv);
+        let mut dst = vec![0.0f32; m * n];
+        let flops = 2.0 * (m * n * k) as f64 * 200.0;
+        for _ in 0..3 {
+            let t0 = std::time::Instant::now();
+            for _ in 0..200 {
+                gemm_packed(&mut dst, Mat::dense(&x, m, k), &packed, wv, true).unwrap();
+            }
+            let packed_gf = flops / t0.elapsed().as_secs_f64() / 1e9;
+            let t0 = std::time::Instant::now();
+            for _ in 0..200 {
+                gemm_split(&mut dst, Mat::dense(&x, m, k), wv, true).unwrap();
+            }
+            let split_gf = flops / t0.elapsed().as_secs_f64() / 1e9;
+            println!("packed {packed_gf:.0} GFLOP/s, gemm crate split {split_gf:.0} GFLOP/s");
+        }
+    }
+}

@@ -34,7 +34,8 @@ use std::sync::Mutex;
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
 use crate::cpu::{
-    col_sums, data, elu, elu_slope, gemm, gemm_split, sigmoid, simd_fn, slice, tanh, transpose, Mat,
+    col_sums, data, elu, elu_slope, gemm, gemm_packed, sigmoid, simd_fn, slice, tanh, transpose,
+    Mat, Packed,
 };
 
 simd_fn! {
@@ -220,6 +221,8 @@ impl CustomOp3 for PosteriorRoll {
         let b_ph = &w[o[3]..o[4]];
         let w_po = Mat::dense(&w[o[4]..o[5]], hid, 2 * d);
         let b_po = &w[o[5]..o[6]];
+        // the weights packed once for the 50-row products of every step
+        let (p_gru, p_ph, p_po) = (Packed::new(w_gru), Packed::new(w_ph), Packed::new(w_po));
 
         let mut sv = Saved {
             x: vec![0.0; t * b * xw],
@@ -262,7 +265,7 @@ impl CustomOp3 for PosteriorRoll {
                 gr.copy_from_slice(b_gru);
             }
             let xs = &sv.x[ti * b * xw..(ti + 1) * b * xw];
-            gemm_split(&mut g, Mat::dense(xs, b, xw), w_gru, true)?;
+            gemm_packed(&mut g, Mat::dense(xs, b, xw), &p_gru, w_gru, true)?;
             // the gates and h_t
             let (gates, h) = (
                 &mut sv.gates[ti * 4 * plane..(ti + 1) * 4 * plane],
@@ -292,9 +295,10 @@ impl CustomOp3 for PosteriorRoll {
                     *qj = ej + bj;
                 }
             }
-            gemm_split(
+            gemm_packed(
                 q,
                 Mat::dense(&sv.h[ti * plane..(ti + 1) * plane], b, n),
+                &p_ph,
                 w_ph,
                 true,
             )?;
@@ -303,7 +307,7 @@ impl CustomOp3 for PosteriorRoll {
             for rr in raw.chunks_exact_mut(2 * d) {
                 rr.copy_from_slice(b_po);
             }
-            gemm(&mut raw, Mat::dense(q, b, hid), w_po, true)?;
+            gemm_packed(&mut raw, Mat::dense(q, b, hid), &p_po, w_po, true)?;
             for bi in 0..b {
                 let row = ti * b + bi;
                 for j in 0..d {
@@ -369,6 +373,11 @@ impl CustomOp3 for PosteriorRoll {
             Mat::dense(&w_ph_t, hid, n),
             Mat::dense(&w_po_t, 2 * d, hid),
         );
+        let (p_zh_t, p_ph_t, p_po_t) = (
+            Packed::new(w_zh_t),
+            Packed::new(w_ph_t),
+            Packed::new(w_po_t),
+        );
 
         let mut dg = vec![0.0f32; t * b * 3 * n];
         let mut dq = vec![0.0f32; t * b * hid];
@@ -395,9 +404,10 @@ impl CustomOp3 for PosteriorRoll {
             }
             // dq = draw·W_poᵀ ⊙ elu′
             let dqs = &mut dq[ti * b * hid..(ti + 1) * b * hid];
-            gemm(
+            gemm_packed(
                 dqs,
                 Mat::dense(&draw[ti * b * 2 * d..(ti + 1) * b * 2 * d], b, 2 * d),
+                &p_po_t,
                 w_po_t,
                 false,
             )?;
@@ -410,7 +420,7 @@ impl CustomOp3 for PosteriorRoll {
                     dh[bi * n + j] = go[j] + dh_next[bi * n + j];
                 }
             }
-            gemm_split(&mut dh, Mat::dense(dqs, b, hid), w_ph_t, true)?;
+            gemm_packed(&mut dh, Mat::dense(dqs, b, hid), &p_ph_t, w_ph_t, true)?;
             // the GRU cell
             let gates = &sv.gates[ti * 4 * plane..(ti + 1) * 4 * plane];
             let (rs, gcs, cands, us) = (
@@ -440,9 +450,10 @@ impl CustomOp3 for PosteriorRoll {
                 break;
             }
             // [dz, dh] = dg·W_zhᵀ; the state gradients flow to step t − 1 through the mask
-            gemm_split(
+            gemm_packed(
                 &mut dx,
                 Mat::dense(&dg[ti * b * 3 * n..(ti + 1) * b * 3 * n], b, 3 * n),
+                &p_zh_t,
                 w_zh_t,
                 false,
             )?;
