@@ -10,7 +10,7 @@
 //! The result matches [`Dinov2Backbone::forward`](crate::Dinov2Backbone::forward) (the candle
 //! path, kept for other devices and as the reference) to float rounding; a unit test checks it.
 
-use candle_core::{Storage, Tensor};
+use candle_core::Tensor;
 use rayon::prelude::*;
 
 use crate::{GroundingError, Result};
@@ -32,16 +32,13 @@ pub(crate) struct LayerRef<'a> {
 /// Runs `f` on the `f32` values of a CPU tensor (made contiguous first when it is not).
 fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
     let t = t.contiguous()?;
-    let (guard, layout) = t.storage_and_layout();
-    let Storage::Cpu(cpu) = &*guard else {
-        return Err(GroundingError::invalid(
+    let values = girl_traits::simd::cpu_slice(&t).ok_or_else(|| {
+        GroundingError::invalid(
             "DINOv2 CPU path",
-            "a weight is not on the CPU",
-        ));
-    };
-    let all = cpu.as_slice::<f32>()?;
-    let start = layout.start_offset();
-    Ok(f(&all[start..start + layout.shape().elem_count()]))
+            "a weight is not an f32 tensor on the CPU",
+        )
+    })?;
+    Ok(f(values.as_slice()))
 }
 
 /// The matrix views of the GEMMs (`girl_traits::simd::MatRef`).

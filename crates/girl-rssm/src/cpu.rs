@@ -2,7 +2,7 @@
 //! [`crate::kl`]): GEMM entry points over `girl_traits::simd::gemm`, branch-free activations
 //! that vectorise, and slice helpers.
 
-use candle_core::{CpuStorage, Layout, Storage, Tensor};
+use candle_core::{CpuStorage, Layout, Tensor};
 pub(crate) use girl_traits::simd::exp;
 pub(crate) use girl_traits::simd_fn;
 
@@ -70,17 +70,6 @@ pub(crate) fn elu_slope(y: f32) -> f32 {
     (y + 1.0).min(1.0)
 }
 
-/// The transpose of a row-major `[rows, cols]` matrix.
-pub(crate) fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
-    let mut out = vec![0.0; rows * cols];
-    for i in 0..rows {
-        for j in 0..cols {
-            out[j * rows + i] = m[i * cols + j];
-        }
-    }
-    out
-}
-
 /// `acc[j] += Σ_i m[i, j]` for a row-major `m` with `acc.len()` columns.
 pub(crate) fn col_sums(acc: &mut [f32], m: &[f32]) {
     for row in m.chunks_exact(acc.len()) {
@@ -113,23 +102,15 @@ pub(crate) fn slice<'a>(
 /// The `f32` data of a tensor for a custom op's backward pass: borrowed from its CPU storage
 /// when contiguous, else a contiguous copy.
 pub(crate) enum Data<'a> {
-    Borrowed(
-        Box<dyn std::ops::Deref<Target = Storage> + 'a>,
-        usize,
-        usize,
-    ),
+    Borrowed(girl_traits::simd::CpuSlice<'a>),
     Owned(Vec<f32>),
 }
 
 impl Data<'_> {
-    /// The values (empty if the storage is not `f32`, which the callers' length checks turn
-    /// into an error).
+    /// The values.
     pub(crate) fn as_slice(&self) -> &[f32] {
         match self {
-            Data::Borrowed(guard, a, b) => match &***guard {
-                Storage::Cpu(cpu) => cpu.as_slice::<f32>().map(|s| &s[*a..*b]).unwrap_or(&[]),
-                _ => &[],
-            },
+            Data::Borrowed(s) => s.as_slice(),
             Data::Owned(v) => v,
         }
     }
@@ -137,19 +118,50 @@ impl Data<'_> {
 
 /// [`Data`] of `t`.
 pub(crate) fn data(t: &Tensor) -> candle_core::Result<Data<'_>> {
-    let (storage, layout) = t.storage_and_layout();
-    if let (Storage::Cpu(cpu), Some((a, b))) = (&*storage, layout.contiguous_offsets()) {
-        if cpu.as_slice::<f32>().is_ok() {
-            return Ok(Data::Borrowed(Box::new(storage), a, b));
+    Ok(match girl_traits::simd::cpu_slice(t) {
+        Some(s) => Data::Borrowed(s),
+        None => Data::Owned(t.flatten_all()?.to_vec1::<f32>()?),
+    })
+}
+
+/// Runs `left` and `right` side by side on the column blocks `..split` and `split..` of a
+/// row-major `dst [m, n]`. Column blocks of one row-major matrix interleave, so each closure
+/// gets a buffer of its own (`[m, width]`, row stride `width`). The buffers hold `dst`'s values
+/// when `accumulate` is set, and are copied back afterwards.
+fn columns_side_by_side(
+    dst: &mut [f32],
+    (m, n): (usize, usize),
+    split: usize,
+    accumulate: bool,
+    left: impl FnOnce(&mut [f32]) -> candle_core::Result<()> + Send,
+    right: impl FnOnce(&mut [f32]) -> candle_core::Result<()> + Send,
+) -> candle_core::Result<()> {
+    let block = |c0: usize, width: usize| -> Vec<f32> {
+        let mut v = vec![0.0f32; m * width];
+        if accumulate {
+            for (dst_row, src_row) in v.chunks_exact_mut(width).zip(dst.chunks_exact(n)) {
+                dst_row.copy_from_slice(&src_row[c0..c0 + width]);
+            }
         }
+        v
+    };
+    let (mut l, mut r) = (block(0, split), block(split, n - split));
+    let (a, b) = rayon::join(|| left(&mut l), || right(&mut r));
+    a.and(b)?;
+    for ((row, lr), rr) in dst
+        .chunks_exact_mut(n)
+        .zip(l.chunks_exact(split))
+        .zip(r.chunks_exact(n - split))
+    {
+        row[..split].copy_from_slice(lr);
+        row[split..].copy_from_slice(rr);
     }
-    drop(storage);
-    Ok(Data::Owned(t.flatten_all()?.to_vec1::<f32>()?))
+    Ok(())
 }
 
 /// `dst [m, n] (+)= lhs · rhs` with the columns split in two halves computed side by side,
-/// each on one thread: for the recurrence's small-M products, where the `gemm` crate's own
-/// threading repacks the whole right operand on every call.
+/// each on one thread: for small-M products, where the `gemm` crate's own threading repacks
+/// the whole right operand on every call.
 pub(crate) fn gemm_split(
     dst: &mut [f32],
     lhs: Mat<'_>,
@@ -167,31 +179,14 @@ pub(crate) fn gemm_split(
         ..rhs
     };
     let left = Mat { cols: half, ..rhs };
-    let m = lhs.rows;
-    // each half into its own buffer (column blocks of one row-major matrix interleave)
-    let block = |c0: usize, w: usize| -> Vec<f32> {
-        let mut v = vec![0.0f32; m * w];
-        if accumulate {
-            for (dst_row, src_row) in v.chunks_exact_mut(w).zip(dst.chunks_exact(n)) {
-                dst_row.copy_from_slice(&src_row[c0..c0 + w]);
-            }
-        }
-        v
-    };
-    let (mut l, mut r) = (block(0, half), block(half, n - half));
-    let (a, b) = rayon::join(
-        || gemm_on(&mut l, lhs, left, accumulate, false),
-        || gemm_on(&mut r, lhs, right, accumulate, false),
-    );
-    for ((row, lr), rr) in dst
-        .chunks_exact_mut(n)
-        .zip(l.chunks_exact(half))
-        .zip(r.chunks_exact(n - half))
-    {
-        row[..half].copy_from_slice(lr);
-        row[half..].copy_from_slice(rr);
-    }
-    a.and(b)
+    columns_side_by_side(
+        dst,
+        (lhs.rows, n),
+        half,
+        accumulate,
+        |l| gemm_on(l, lhs, left, accumulate, false),
+        |r| gemm_on(r, lhs, right, accumulate, false),
+    )
 }
 
 /// The largest elementwise difference of two tensors of one shape, relative to the largest
@@ -208,13 +203,17 @@ pub(crate) fn max_rel_diff(got: &Tensor, reference: &Tensor) -> f32 {
         .fold(0.0, f32::max)
 }
 
-/// A right operand `W [k, n]` packed once for [`gemm_packed`]: column panels of 64, each
-/// `[k][64]` contiguous (the last one zero-padded). The recurrence multiplies the same weights
-/// by a 50-row left operand at every step; the `gemm` crate repacks them on every call.
+/// A right operand `W [k, n]` packed once for [`gemm_packed`]. On CPUs with the packed kernel
+/// (see [`packed_kernel`]): column panels of 64, each `[k][64]` contiguous (the last one
+/// zero-padded). Elsewhere: a row-major copy for the `gemm` crate, which runs small-M products
+/// with a transposed operand at half speed. The recurrence multiplies the same weights by a
+/// 50-row left operand at every step, and the `gemm` crate repacks them on every call.
 pub(crate) struct Packed {
     k: usize,
     n: usize,
-    panels: Vec<f32>,
+    /// `Some(AVX-512?)` when `data` holds panels, `None` when it is row-major.
+    kernel: Option<bool>,
+    data: Vec<f32>,
 }
 
 /// Panel width of [`Packed`]: four AVX-512 registers.
@@ -224,18 +223,25 @@ impl Packed {
     /// Packs any (strided or transposed) view.
     pub(crate) fn new(w: Mat<'_>) -> Self {
         let (k, n) = (w.rows, w.cols);
-        let count = n.div_ceil(PANEL);
-        let mut panels = vec![0.0f32; count * k * PANEL];
-        for (p, panel) in panels.chunks_exact_mut(k * PANEL).enumerate() {
-            let c0 = p * PANEL;
-            let width = PANEL.min(n - c0);
-            for (kk, row) in panel.chunks_exact_mut(PANEL).enumerate() {
-                for (c, v) in row[..width].iter_mut().enumerate() {
-                    *v = w.data[kk * w.row_stride + (c0 + c) * w.col_stride];
+        let at = |kk: usize, c: usize| w.data[kk * w.row_stride + c * w.col_stride];
+        let kernel = packed_kernel();
+        let data = if kernel.is_some() {
+            let count = n.div_ceil(PANEL);
+            let mut panels = vec![0.0f32; count * k * PANEL];
+            for (p, panel) in panels.chunks_exact_mut(k * PANEL).enumerate() {
+                let c0 = p * PANEL;
+                let width = PANEL.min(n - c0);
+                for (kk, row) in panel.chunks_exact_mut(PANEL).enumerate() {
+                    for (c, v) in row[..width].iter_mut().enumerate() {
+                        *v = at(kk, c0 + c);
+                    }
                 }
             }
-        }
-        Self { k, n, panels }
+            panels
+        } else {
+            (0..k * n).map(|i| at(i / n, i % n)).collect()
+        };
+        Self { k, n, kernel, data }
     }
 }
 
@@ -337,7 +343,7 @@ fn packed_body(
     let k = w.k;
     let m = x.len() / k.max(1);
     for p in panels {
-        let panel = &w.panels[p * k * PANEL..(p + 1) * k * PANEL];
+        let panel = &w.data[p * k * PANEL..(p + 1) * k * PANEL];
         let c0 = p * PANEL - col_offset;
         let width = PANEL.min(w.n - p * PANEL);
         let span = c0..c0 + width;
@@ -440,22 +446,26 @@ fn run_packed(
     }
 }
 
-/// `dst [m, n] (+)= x [m, k] · W` for a contiguous row-major `x` and packed `W`: the panels are
-/// split in two halves computed side by side, each into its own block (column blocks of one
-/// row-major matrix interleave) and copied back. Falls back to [`gemm_split`] on CPUs without
-/// FMA (`w_view` is the same `W` unpacked).
+/// `dst [m, n] (+)= x [m, k] · W` for a packed `W`: on the packed kernel with the panels split
+/// in two halves computed side by side, or through [`gemm_split`] on CPUs without FMA.
 pub(crate) fn gemm_packed(
     dst: &mut [f32],
     x: Mat<'_>,
     w: &Packed,
-    w_view: Mat<'_>,
     accumulate: bool,
 ) -> candle_core::Result<()> {
     let (m, k, n) = (x.rows, x.cols, w.n);
-    let contiguous = x.col_stride == 1 && x.row_stride == k && x.data.len() >= m * k;
-    let Some(v4) = packed_kernel().filter(|_| contiguous && k == w.k && dst.len() >= m * n) else {
-        return gemm_split(dst, x, w_view, accumulate);
+    let Some(v4) = w.kernel else {
+        return gemm_split(dst, x, Mat::dense(&w.data, w.k, n), accumulate);
     };
+    let contiguous = x.col_stride == 1 && x.row_stride == k && x.data.len() >= m * k;
+    if k != w.k || dst.len() < m * n || !contiguous {
+        candle_core::bail!(
+            "fused op: packed product [{m}, {k}] · [{}, {n}] into {} values (x must be row-major)",
+            w.k,
+            dst.len()
+        )
+    }
     let xs = &x.data[..m * k];
     let count = n.div_ceil(PANEL);
     if count < 2 || candle_core::utils::get_num_threads() < 2 {
@@ -463,41 +473,21 @@ pub(crate) fn gemm_packed(
         return Ok(());
     }
     let half = count / 2;
-    let (left_cols, right_cols) = (half * PANEL, n - half * PANEL);
-    let block = |c0: usize, width: usize| -> Vec<f32> {
-        let mut v = vec![0.0f32; m * width];
-        if accumulate {
-            for (dst_row, src_row) in v.chunks_exact_mut(width).zip(dst.chunks_exact(n)) {
-                dst_row.copy_from_slice(&src_row[c0..c0 + width]);
-            }
-        }
-        v
-    };
-    let (mut l, mut r) = (block(0, left_cols), block(left_cols, right_cols));
-    rayon::join(
-        || run_packed(v4, &mut l, left_cols, xs, w, 0..half, 0, accumulate),
-        || {
-            run_packed(
-                v4,
-                &mut r,
-                right_cols,
-                xs,
-                w,
-                half..count,
-                left_cols,
-                accumulate,
-            )
+    let split = half * PANEL;
+    columns_side_by_side(
+        dst,
+        (m, n),
+        split,
+        accumulate,
+        |l| {
+            run_packed(v4, l, split, xs, w, 0..half, 0, accumulate);
+            Ok(())
         },
-    );
-    for ((row, lr), rr) in dst
-        .chunks_exact_mut(n)
-        .zip(l.chunks_exact(left_cols))
-        .zip(r.chunks_exact(right_cols))
-    {
-        row[..left_cols].copy_from_slice(lr);
-        row[left_cols..].copy_from_slice(rr);
-    }
-    Ok(())
+        |r| {
+            run_packed(v4, r, n - split, xs, w, half..count, split, accumulate);
+            Ok(())
+        },
+    )
 }
 
 #[cfg(test)]
@@ -520,7 +510,7 @@ mod packed_tests {
             for accumulate in [false, true] {
                 let init: Vec<f32> = (0..m * n).map(|i| (i % 3) as f32).collect();
                 let (mut a, mut b) = (init.clone(), init);
-                gemm_packed(&mut a, Mat::dense(&x, m, k), &packed, wv, accumulate).unwrap();
+                gemm_packed(&mut a, Mat::dense(&x, m, k), &packed, accumulate).unwrap();
                 gemm(&mut b, Mat::dense(&x, m, k), wv, accumulate).unwrap();
                 for (p, q) in a.iter().zip(&b) {
                     assert!(
@@ -547,7 +537,7 @@ mod packed_tests {
         for _ in 0..3 {
             let t0 = std::time::Instant::now();
             for _ in 0..200 {
-                gemm_packed(&mut dst, Mat::dense(&x, m, k), &packed, wv, true).unwrap();
+                gemm_packed(&mut dst, Mat::dense(&x, m, k), &packed, true).unwrap();
             }
             let packed_gf = flops / t0.elapsed().as_secs_f64() / 1e9;
             let t0 = std::time::Instant::now();

@@ -54,6 +54,29 @@ simd_fn! {
 /// Element-wise passes over at least this many values are split over rayon's threads.
 const PAR_MIN: usize = 1 << 16;
 
+/// Rows per block when a `[rows, c]` matrix is processed in row blocks on rayon's threads.
+fn block_rows(c: usize) -> usize {
+    (PAR_MIN / c.max(1)).max(1)
+}
+
+/// The column sums of a `[rows, c]` matrix from its row blocks' partial sums, each block given
+/// as its values by `blocks` (which may compute them in the same pass).
+fn col_sums_of_blocks<'a>(blocks: impl ParallelIterator<Item = &'a [f32]>, c: usize) -> Vec<f32> {
+    blocks
+        .map(|block| {
+            let mut acc = vec![0.0f32; c];
+            crate::cpu::col_sums(&mut acc, block);
+            acc
+        })
+        .reduce(
+            || vec![0.0f32; c],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+                a
+            },
+        )
+}
+
 /// The fused layer: `x` `[N, in]` × `W` `[in, out]` (× `b` `[out]`) → `[N, out]`.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Dense {
@@ -180,21 +203,7 @@ impl Dense {
             None => None,
         };
         let db = if with_bias {
-            let rows = (PAR_MIN / m.max(1)).max(1);
-            let db = dv
-                .par_chunks(rows * m.max(1))
-                .map(|c| {
-                    let mut acc = vec![0.0f32; m];
-                    crate::cpu::col_sums(&mut acc, c);
-                    acc
-                })
-                .reduce(
-                    || vec![0.0f32; m],
-                    |mut a, b| {
-                        a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-                        a
-                    },
-                );
+            let db = col_sums_of_blocks(dv.par_chunks(block_rows(m) * m.max(1)), m);
             Some(Tensor::from_vec(db, m, dev)?)
         } else {
             None
@@ -302,13 +311,13 @@ impl CustomOp2 for BiasAct {
         let b = slice(s2, l2, "bias", c)?;
         let mut y = x.to_vec();
         let act = self.act;
-        let rows = (PAR_MIN / c.max(1)).max(1);
-        y.par_chunks_mut(rows * c.max(1)).for_each(|chunk| {
-            for row in chunk.chunks_exact_mut(c) {
-                row.iter_mut().zip(b).for_each(|(v, bj)| *v += bj);
-            }
-            activate(act, chunk);
-        });
+        y.par_chunks_mut(block_rows(c) * c.max(1))
+            .for_each(|chunk| {
+                for row in chunk.chunks_exact_mut(c) {
+                    row.iter_mut().zip(b).for_each(|(v, bj)| *v += bj);
+                }
+                activate(act, chunk);
+            });
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
@@ -326,25 +335,18 @@ impl CustomOp2 for BiasAct {
         if g.len() != n || y.len() != n || c == 0 {
             candle_core::bail!("bias-act: backward got tensors of the wrong size")
         }
-        let rows = (PAR_MIN / c).max(1);
+        let block = block_rows(c) * c;
         let mut dv = vec![0.0f32; n];
         let act = self.act;
-        let db = dv
-            .par_chunks_mut(rows * c)
-            .zip(g.par_chunks(rows * c).zip(y.par_chunks(rows * c)))
+        // dv = dy ⊙ act′(y) and its column sums in one pass over each block
+        let blocks = dv
+            .par_chunks_mut(block)
+            .zip(g.par_chunks(block).zip(y.par_chunks(block)))
             .map(|(d, (g, y))| {
                 slope_product(act, d, g, y);
-                let mut acc = vec![0.0f32; c];
-                crate::cpu::col_sums(&mut acc, d);
-                acc
-            })
-            .reduce(
-                || vec![0.0f32; c],
-                |mut a, b| {
-                    a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-                    a
-                },
-            );
+                &*d
+            });
+        let db = col_sums_of_blocks(blocks, c);
         drop((g_d, y_d));
         let dev = x.device();
         Ok((

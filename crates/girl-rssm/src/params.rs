@@ -153,32 +153,16 @@ impl Linear {
     }
 }
 
-/// Activations between MLP layers.
-#[derive(Clone, Copy, Debug)]
-pub(crate) enum Act {
-    Elu,
-    Relu,
-}
-
-impl Act {
-    fn dense(self) -> DenseAct {
-        match self {
-            Act::Elu => DenseAct::Elu,
-            Act::Relu => DenseAct::Relu,
-        }
-    }
-}
-
 /// Two linear layers with an activation between.
 #[derive(Clone, Debug)]
 pub(crate) struct Mlp2 {
     pub l1: Linear,
     pub l2: Linear,
-    pub act: Act,
+    pub act: DenseAct,
 }
 
 impl Mlp2 {
-    pub fn new(src: &mut dyn Source, name: &str, dims: [usize; 3], act: Act) -> Result<Self> {
+    pub fn new(src: &mut dyn Source, name: &str, dims: [usize; 3], act: DenseAct) -> Result<Self> {
         Ok(Self {
             l1: Linear::new(src, &format!("{name}.0"), dims[0], dims[1], true)?,
             l2: Linear::new(src, &format!("{name}.1"), dims[1], dims[2], true)?,
@@ -187,7 +171,7 @@ impl Mlp2 {
     }
 
     pub fn fwd(&self, x: &Tensor) -> Result<Tensor> {
-        self.l2.fwd(&self.l1.fwd_act(x, self.act.dense())?)
+        self.l2.fwd(&self.l1.fwd_act(x, self.act)?)
     }
 }
 
@@ -266,7 +250,7 @@ impl Params {
                 src,
                 "encoder.state",
                 [ds, hid, c.embed],
-                Act::Elu,
+                DenseAct::Elu,
             )?),
             None => None,
         };
@@ -286,8 +270,13 @@ impl Params {
                         )
                     })
                     .collect::<Result<Vec<_>>>()?;
-                let mlp = Mlp2::new(src, "encoder.cnn_mlp", [flat, hid, c.embed], Act::Elu)?;
-                let dmlp = Mlp2::new(src, "decoder.cnn_mlp", [c.feat_dim(), hid, flat], Act::Elu)?;
+                let mlp = Mlp2::new(src, "encoder.cnn_mlp", [flat, hid, c.embed], DenseAct::Elu)?;
+                let dmlp = Mlp2::new(
+                    src,
+                    "decoder.cnn_mlp",
+                    [c.feat_dim(), hid, flat],
+                    DenseAct::Elu,
+                )?;
                 let dconvs = (0..3)
                     .map(|i| {
                         let (cin, cout) = (ch[3 - i], ch[2 - i]);
@@ -325,7 +314,7 @@ impl Params {
                 src,
                 "decoder.state",
                 [c.feat_dim(), hid, ds],
-                Act::Elu,
+                DenseAct::Elu,
             )?),
             None => None,
         };
@@ -339,14 +328,14 @@ impl Params {
             prior,
             dec_state,
             dec_cnn,
-            reward: Mlp2::new(src, "reward", [c.feat_dim(), hid, 1], Act::Elu)?,
-            cont: Mlp2::new(src, "continue", [c.feat_dim(), hid, 1], Act::Elu)?,
-            semantic: Mlp2::new(src, "semantic", [h, hid, c.grounding_dim], Act::Elu)?,
+            reward: Mlp2::new(src, "reward", [c.feat_dim(), hid, 1], DenseAct::Elu)?,
+            cont: Mlp2::new(src, "continue", [c.feat_dim(), hid, 1], DenseAct::Elu)?,
+            semantic: Mlp2::new(src, "semantic", [h, hid, c.grounding_dim], DenseAct::Elu)?,
             projector: Mlp2::new(
                 src,
                 "projector",
                 [d, c.projector_hidden, c.grounding_dim],
-                Act::Relu,
+                DenseAct::Relu,
             )?,
         })
     }

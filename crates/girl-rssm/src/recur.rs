@@ -34,8 +34,7 @@ use std::sync::Mutex;
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
 use crate::cpu::{
-    col_sums, data, elu, elu_slope, gemm, gemm_packed, sigmoid, simd_fn, slice, tanh, transpose,
-    Mat, Packed,
+    col_sums, data, elu, elu_slope, gemm, gemm_packed, sigmoid, simd_fn, slice, tanh, Mat, Packed,
 };
 
 simd_fn! {
@@ -265,7 +264,7 @@ impl CustomOp3 for PosteriorRoll {
                 gr.copy_from_slice(b_gru);
             }
             let xs = &sv.x[ti * b * xw..(ti + 1) * b * xw];
-            gemm_packed(&mut g, Mat::dense(xs, b, xw), &p_gru, w_gru, true)?;
+            gemm_packed(&mut g, Mat::dense(xs, b, xw), &p_gru, true)?;
             // the gates and h_t
             let (gates, h) = (
                 &mut sv.gates[ti * 4 * plane..(ti + 1) * 4 * plane],
@@ -299,7 +298,6 @@ impl CustomOp3 for PosteriorRoll {
                 q,
                 Mat::dense(&sv.h[ti * plane..(ti + 1) * plane], b, n),
                 &p_ph,
-                w_ph,
                 true,
             )?;
             elu_in_place(q);
@@ -307,7 +305,7 @@ impl CustomOp3 for PosteriorRoll {
             for rr in raw.chunks_exact_mut(2 * d) {
                 rr.copy_from_slice(b_po);
             }
-            gemm_packed(&mut raw, Mat::dense(q, b, hid), &p_po, w_po, true)?;
+            gemm_packed(&mut raw, Mat::dense(q, b, hid), &p_po, true)?;
             for bi in 0..b {
                 let row = ti * b + bi;
                 for j in 0..d {
@@ -356,8 +354,7 @@ impl CustomOp3 for PosteriorRoll {
         if w.len() != o[6] || dout.len() != b * t * ow {
             candle_core::bail!("posterior roll: backward got tensors of the wrong size")
         }
-        // transposed copies, so that every GEMM of the loop reads its right operand row-major
-        // (the `gemm` crate runs small-M products with a transposed operand at half speed)
+        // the transposed weights of the loop's products, packed straight from transposed views
         // (the action rows of W_gru are left out: nothing upstream needs d/da)
         let zh_rows: Vec<f32> = w[o[0]..o[1]]
             .chunks_exact(3 * n)
@@ -365,18 +362,10 @@ impl CustomOp3 for PosteriorRoll {
             .filter(|(i, _)| *i < d || *i >= d + a)
             .flat_map(|(_, r)| r.iter().copied())
             .collect();
-        let w_zh_t = transpose(&zh_rows, d + n, 3 * n);
-        let w_ph_t = transpose(&w[o[2]..o[3]], n, hid);
-        let w_po_t = transpose(&w[o[4]..o[5]], hid, 2 * d);
-        let (w_zh_t, w_ph_t, w_po_t) = (
-            Mat::dense(&w_zh_t, 3 * n, d + n),
-            Mat::dense(&w_ph_t, hid, n),
-            Mat::dense(&w_po_t, 2 * d, hid),
-        );
         let (p_zh_t, p_ph_t, p_po_t) = (
-            Packed::new(w_zh_t),
-            Packed::new(w_ph_t),
-            Packed::new(w_po_t),
+            Packed::new(Mat::dense(&zh_rows, d + n, 3 * n).t()),
+            Packed::new(Mat::dense(&w[o[2]..o[3]], n, hid).t()),
+            Packed::new(Mat::dense(&w[o[4]..o[5]], hid, 2 * d).t()),
         );
 
         let mut dg = vec![0.0f32; t * b * 3 * n];
@@ -408,7 +397,6 @@ impl CustomOp3 for PosteriorRoll {
                 dqs,
                 Mat::dense(&draw[ti * b * 2 * d..(ti + 1) * b * 2 * d], b, 2 * d),
                 &p_po_t,
-                w_po_t,
                 false,
             )?;
             let qs = &sv.q[ti * b * hid..(ti + 1) * b * hid];
@@ -420,7 +408,7 @@ impl CustomOp3 for PosteriorRoll {
                     dh[bi * n + j] = go[j] + dh_next[bi * n + j];
                 }
             }
-            gemm_packed(&mut dh, Mat::dense(dqs, b, hid), &p_ph_t, w_ph_t, true)?;
+            gemm_packed(&mut dh, Mat::dense(dqs, b, hid), &p_ph_t, true)?;
             // the GRU cell
             let gates = &sv.gates[ti * 4 * plane..(ti + 1) * 4 * plane];
             let (rs, gcs, cands, us) = (
@@ -454,7 +442,6 @@ impl CustomOp3 for PosteriorRoll {
                 &mut dx,
                 Mat::dense(&dg[ti * b * 3 * n..(ti + 1) * b * 3 * n], b, 3 * n),
                 &p_zh_t,
-                w_zh_t,
                 false,
             )?;
             for bi in 0..b {

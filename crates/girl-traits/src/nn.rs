@@ -36,10 +36,12 @@ pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Res
     let mut sq = 0.0f64;
     for v in vars {
         if let Some(g) = grads.get(v.as_tensor()) {
-            sq += match cpu_f32(g, |x| {
-                x.iter().map(|&a| (a as f64) * (a as f64)).sum::<f64>()
-            })? {
-                Some(s) => s,
+            sq += match crate::simd::cpu_slice(g) {
+                Some(x) => x
+                    .as_slice()
+                    .iter()
+                    .map(|&a| (a as f64) * (a as f64))
+                    .sum::<f64>(),
                 None => g
                     .sqr()?
                     .sum_all()?
@@ -270,20 +272,6 @@ impl Adam {
     }
 }
 
-/// Runs `f` on the data of a contiguous `f32` CPU tensor; `None` for any other tensor.
-fn cpu_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<Option<R>> {
-    if t.dtype() != DType::F32 {
-        return Ok(None);
-    }
-    let (storage, layout) = t.storage_and_layout();
-    match (&*storage, layout.contiguous_offsets()) {
-        (candle_core::Storage::Cpu(cpu), Some((a, b))) => {
-            Ok(Some(f(&cpu.as_slice::<f32>()?[a..b])))
-        }
-        _ => Ok(None),
-    }
-}
-
 /// One Adam update of a contiguous `f32` CPU variable in a single pass over raw buffers (the
 /// tensor-op version is about a dozen ops, each allocating a buffer of the variable's size);
 /// `None` when the tensors are not of that kind. Returns the new `θ, m, v`.
@@ -304,23 +292,20 @@ fn fused_update(
     let (lr, eps) = (p.lr as f32, p.eps as f32);
     let decay = (1.0 - p.lr * p.weight_decay) as f32;
     let (inv_bc1, inv_bc2) = ((1.0 / bc1) as f32, (1.0 / bc2) as f32);
-    if [theta, g, m, v].iter().any(|t| t.dtype() != DType::F32) {
-        return Ok(None);
-    }
-    let guards = [theta, g, m, v].map(|t| t.storage_and_layout());
-    let slices: Option<Vec<&[f32]>> = guards
-        .iter()
-        .map(|(s, l)| match (&**s, l.contiguous_offsets()) {
-            (candle_core::Storage::Cpu(cpu), Some((a, b))) => {
-                cpu.as_slice::<f32>().ok().map(|x| &x[a..b])
-            }
-            _ => None,
-        })
-        .collect();
-    let Some(slices) = slices else {
+    let [Some(th_d), Some(g_d), Some(m_d), Some(v_d)] =
+        [theta, g, m, v].map(crate::simd::cpu_slice)
+    else {
         return Ok(None);
     };
-    let [th, g, m, v] = [slices[0], slices[1], slices[2], slices[3]];
+    let (th, g, m, v) = (
+        th_d.as_slice(),
+        g_d.as_slice(),
+        m_d.as_slice(),
+        v_d.as_slice(),
+    );
+    if [th.len(), g.len(), m.len(), v.len()] != [n; 4] {
+        return Ok(None);
+    }
     let mut out = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
     for i in 0..n {
         let mi = b1 * m[i] + (1.0 - b1) * g[i];
@@ -330,7 +315,7 @@ fn fused_update(
         out.1[i] = mi;
         out.2[i] = vi;
     }
-    drop(guards);
+    drop((th_d, g_d, m_d, v_d));
     let (dims, dev) = (theta.dims(), theta.device());
     Ok(Some((
         Tensor::from_vec(out.0, dims, dev)?,

@@ -61,6 +61,39 @@ macro_rules! simd_fn {
     };
 }
 
+/// The values of a contiguous `f32` CPU tensor, borrowed from its storage (the storage's read
+/// lock is held while this lives).
+pub struct CpuSlice<'a> {
+    guard: Box<dyn std::ops::Deref<Target = candle_core::Storage> + 'a>,
+    range: std::ops::Range<usize>,
+}
+
+impl CpuSlice<'_> {
+    /// The tensor's values.
+    pub fn as_slice(&self) -> &[f32] {
+        match &**self.guard {
+            candle_core::Storage::Cpu(cpu) => cpu
+                .as_slice::<f32>()
+                .map(|s| &s[self.range.clone()])
+                .unwrap_or(&[]),
+            _ => &[],
+        }
+    }
+}
+
+/// [`CpuSlice`] of `t`; `None` unless `t` is a contiguous `f32` tensor on the CPU.
+pub fn cpu_slice(t: &candle_core::Tensor) -> Option<CpuSlice<'_>> {
+    let (storage, layout) = t.storage_and_layout();
+    let (a, b) = layout.contiguous_offsets()?;
+    match &*storage {
+        candle_core::Storage::Cpu(cpu) if cpu.as_slice::<f32>().is_ok() => Some(CpuSlice {
+            guard: Box::new(storage),
+            range: a..b,
+        }),
+        _ => None,
+    }
+}
+
 /// A matrix view of a slice: element `(i, j)` at `data[i · row_stride + j · col_stride]`.
 #[derive(Clone, Copy, Debug)]
 pub struct MatRef<'a> {
