@@ -127,7 +127,7 @@ enum GrounderKind {
 // ---------------------------------------------------------------------------------------------
 
 fn main() -> Result<()> {
-    girl_traits::runtime::configure();
+    girl_traits::runtime::configure()?;
     let args = Args::parse();
     // The tensors here are tiny: candle's thread pool costs more than it gains (on two cores,
     // one thread runs this twice as fast as two). Set RAYON_NUM_THREADS to override; the

@@ -288,6 +288,8 @@ impl Trainer {
     /// but `steps`), or starts a new one and saves `cfg`.
     pub fn open(dir: &Path, cfg: RunConfig) -> Result<Self> {
         cfg.validate()?;
+        // a GIRL_CPU_KERNEL this CPU cannot honour stops the run before anything is written
+        girl_traits::simd::kernel_choice()?;
         let cpath = dir.join("config.json");
         let mut cfg = cfg;
         let resuming = cpath.exists();

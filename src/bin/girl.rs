@@ -92,7 +92,7 @@ enum Obs {
 }
 
 fn main() -> Result<()> {
-    girl_traits::runtime::configure();
+    let cpu = girl_traits::runtime::configure()?;
     let cli = Cli::parse();
     match cli.command {
         Command::Train(a) => {
@@ -143,6 +143,16 @@ fn main() -> Result<()> {
         }
         Command::Doctor => {
             println!("{}", girl_envs::doctor());
+            let have: Vec<_> = girl_traits::simd::Kernel::supported_kernels()
+                .iter()
+                .map(|k| k.name())
+                .collect();
+            println!(
+                "CPU kernels: {} (this CPU has {}; force one with {}=...)",
+                cpu.kernel,
+                have.join(", "),
+                girl_traits::simd::KERNEL_VAR
+            );
         }
     }
     Ok(())

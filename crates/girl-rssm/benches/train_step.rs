@@ -143,7 +143,10 @@ fn torch_ms(python: &PathBuf, obs: &str, steps: usize) -> Option<(f64, String)> 
 }
 
 fn main() {
-    girl_traits::runtime::configure();
+    if let Err(e) = girl_traits::runtime::configure() {
+        eprintln!("{e}");
+        std::process::exit(2);
+    }
     let filter: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| !a.starts_with("--"))

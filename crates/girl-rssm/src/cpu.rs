@@ -4,6 +4,7 @@
 
 use candle_core::{CpuStorage, Layout, Tensor};
 pub(crate) use girl_traits::simd::exp;
+use girl_traits::simd::Kernel;
 pub(crate) use girl_traits::simd_fn;
 
 /// The matrix views the kernels' GEMMs read (`girl_traits::simd::MatRef`).
@@ -220,11 +221,21 @@ pub(crate) struct Packed {
 const PANEL: usize = 64;
 
 impl Packed {
-    /// Packs any (strided or transposed) view.
+    /// Packs any (strided or transposed) view for this process's kernel variant.
     pub(crate) fn new(w: Mat<'_>) -> Self {
+        Self::for_kernel(w, girl_traits::simd::kernel())
+    }
+
+    /// Packs for `variant` (the parity test runs every variant in one process); a variant the
+    /// CPU lacks ([`Kernel::supported`]) packs for the `gemm` crate instead.
+    fn for_kernel(w: Mat<'_>, variant: Kernel) -> Self {
         let (k, n) = (w.rows, w.cols);
         let at = |kk: usize, c: usize| w.data[kk * w.row_stride + c * w.col_stride];
-        let kernel = packed_kernel();
+        let kernel = if variant.supported() {
+            packed_kernel(variant)
+        } else {
+            None
+        };
         let data = if kernel.is_some() {
             let count = n.div_ceil(PANEL);
             let mut panels = vec![0.0f32; count * k * PANEL];
@@ -399,21 +410,17 @@ fn packed_v3(
     packed_body(dst, dst_rs, x, w, panels, col_offset, accumulate)
 }
 
-/// Which packed kernel this CPU runs: `Some(true)` AVX-512, `Some(false)` AVX2 + FMA, `None`
+/// Which packed kernel a variant runs: `Some(true)` AVX-512, `Some(false)` AVX2 + FMA, `None`
 /// neither (the products then go through the `gemm` crate: without FMA the kernel's `mul_add`
-/// would be a library call per element).
-fn packed_kernel() -> Option<bool> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            return Some(true);
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            return Some(false);
-        }
+/// would be a library call per element). The variant is the process's
+/// [`girl_traits::simd::kernel`] (the widest the CPU has, or `GIRL_CPU_KERNEL`'s), which is
+/// always one the CPU supports.
+fn packed_kernel(kernel: Kernel) -> Option<bool> {
+    match kernel {
+        Kernel::Avx512 => Some(true),
+        Kernel::Avx2 => Some(false),
+        Kernel::Scalar => None,
     }
-    None
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -429,7 +436,8 @@ fn run_packed(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        // SAFETY: `packed_kernel` found the features each variant is compiled for.
+        // SAFETY: `Packed` holds panels only for a variant the CPU supports (`Packed::for_kernel`,
+        // from `girl_traits::simd::kernel` or a supported variant in the tests).
         #[allow(unsafe_code)]
         unsafe {
             if v4 {
@@ -494,10 +502,17 @@ pub(crate) fn gemm_packed(
 mod packed_tests {
     use super::*;
 
-    /// The packed kernel equals the `gemm` crate, for widths that are not multiples of a
-    /// panel, rows not multiples of the 4-row tile, and both write modes.
+    /// The packed kernel equals the `gemm` crate on every variant this CPU has, for widths
+    /// that are not multiples of a panel, rows not multiples of the 4-row tile, and both write
+    /// modes.
     #[test]
     fn packed_product_matches_gemm() {
+        for variant in Kernel::supported_kernels() {
+            packed_product_matches_gemm_on(variant);
+        }
+    }
+
+    fn packed_product_matches_gemm_on(variant: Kernel) {
         for &(m, k, n) in &[(7, 13, 150), (50, 31, 64), (3, 5, 1), (5, 70, 200)] {
             let x: Vec<f32> = (0..m * k)
                 .map(|i| ((i * 7) % 13) as f32 / 6.0 - 1.0)
@@ -506,7 +521,7 @@ mod packed_tests {
                 .map(|i| ((i * 5) % 11) as f32 / 5.0 - 1.0)
                 .collect();
             let wv = Mat::dense(&w, k, n);
-            let packed = Packed::new(wv);
+            let packed = Packed::for_kernel(wv, variant);
             for accumulate in [false, true] {
                 let init: Vec<f32> = (0..m * n).map(|i| (i % 3) as f32).collect();
                 let (mut a, mut b) = (init.clone(), init);
@@ -515,7 +530,7 @@ mod packed_tests {
                 for (p, q) in a.iter().zip(&b) {
                     assert!(
                         (p - q).abs() < 1e-4 * (1.0 + q.abs()),
-                        "{m}×{k}×{n}: {p} vs {q}"
+                        "{variant}, {m}×{k}×{n}: {p} vs {q}"
                     );
                 }
             }

@@ -1,5 +1,6 @@
-//! Process-level CPU settings for programs that run candle: the allocator ([`crate::alloc`])
-//! and candle's thread pool for elementwise ops.
+//! Process-level CPU settings for programs that run candle: the allocator ([`crate::alloc`]),
+//! candle's thread pool for elementwise ops, and the check of a forced kernel variant
+//! ([`crate::simd::Kernel`], `GIRL_CPU_KERNEL`).
 //!
 //! candle 0.11 runs every elementwise op of ≥ 64 Ki elements on its own barrier pool whose
 //! caller spins until every worker is done. When another process (or another test thread) holds
@@ -21,20 +22,25 @@ pub struct CpuSettings {
     /// candle's elementwise pool was switched off (`CANDLE_NUM_THREADS=1`); `false` when the
     /// user had set `CANDLE_NUM_THREADS`, which is then left alone.
     pub single_elementwise_thread: bool,
+    /// The kernel variant the fused CPU ops run ([`crate::simd::kernel_choice`]).
+    pub kernel: crate::simd::Kernel,
 }
 
 /// Applies [`crate::alloc::retain_freed_memory`] and, unless `CANDLE_NUM_THREADS` is set
 /// already, sets it to 1 so that candle's elementwise ops run on the calling thread. Call it
 /// first thing in `main`, before any thread starts and before the first tensor op (candle reads
-/// the variable once).
-pub fn configure() -> CpuSettings {
+/// the variable once). Fails, before anything else is set, when `GIRL_CPU_KERNEL` names a
+/// variant that is unknown or that this CPU cannot run.
+pub fn configure() -> crate::Result<CpuSettings> {
+    let kernel = crate::simd::kernel_choice()?;
     let retain = crate::alloc::retain_freed_memory();
     let single = std::env::var_os("CANDLE_NUM_THREADS").is_none();
     if single {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
     }
-    CpuSettings {
+    Ok(CpuSettings {
         retain_freed_memory: retain,
         single_elementwise_thread: single,
-    }
+        kernel,
+    })
 }

@@ -1,7 +1,161 @@
-//! Vectorisable element-wise math for CPU kernels: a branch-free `exp` and [`simd_fn!`](crate::simd_fn), which
-//! compiles a loop for AVX-512, AVX2 + FMA and the baseline and picks the widest at run time.
+//! Vectorisable element-wise math for CPU kernels: a branch-free `exp`, [`simd_fn!`](crate::simd_fn),
+//! which compiles a loop for AVX-512, AVX2 + FMA and the baseline, and the [`Kernel`] choice
+//! between them: the widest the CPU has, or the one `GIRL_CPU_KERNEL` forces.
 //! The workspace builds for baseline x86-64 (so that its binaries run on any x86-64 CPU); without
 //! this, the element-wise loops of the fused CPU ops get 4-wide SSE2 code.
+
+use std::sync::OnceLock;
+
+/// The environment variable that forces a [`Kernel`]: `scalar`, `avx2` or `avx512` (read once,
+/// at the first kernel call).
+pub const KERNEL_VAR: &str = "GIRL_CPU_KERNEL";
+
+/// A CPU kernel variant of the workspace's own loops: what [`simd_fn!`](crate::simd_fn) bodies
+/// are compiled for and which packed-GEMM kernel girl-rssm's recurrence runs.
+///
+/// The `gemm` crate behind candle's matmul and [`gemm`] picks its own kernel from the CPU's
+/// features and cannot be forced: a forced variant changes our loops, not its products.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Kernel {
+    /// Baseline x86-64 code (SSE2 on x86-64; plain code elsewhere); the packed products go
+    /// through the `gemm` crate.
+    Scalar,
+    /// AVX2 + FMA.
+    Avx2,
+    /// AVX-512F (with AVX2 + FMA).
+    Avx512,
+}
+
+impl Kernel {
+    /// Every variant, narrowest first.
+    pub const ALL: [Kernel; 3] = [Kernel::Scalar, Kernel::Avx2, Kernel::Avx512];
+
+    /// The name `GIRL_CPU_KERNEL` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Scalar => "scalar",
+            Kernel::Avx2 => "avx2",
+            Kernel::Avx512 => "avx512",
+        }
+    }
+
+    /// Whether this CPU can run the variant.
+    pub fn supported(self) -> bool {
+        match self {
+            Kernel::Scalar => true,
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => {
+                std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            Kernel::Avx2 | Kernel::Avx512 => false,
+        }
+    }
+
+    /// The variants this CPU can run, narrowest first.
+    pub fn supported_kernels() -> Vec<Kernel> {
+        Self::ALL.into_iter().filter(|k| k.supported()).collect()
+    }
+
+    /// The widest variant this CPU can run.
+    pub fn detected() -> Kernel {
+        Self::ALL
+            .into_iter()
+            .rev()
+            .find(|k| k.supported())
+            .unwrap_or(Kernel::Scalar)
+    }
+
+    /// The variant a `GIRL_CPU_KERNEL` value asks for: an error if the name is unknown or the
+    /// CPU lacks the variant. An empty value (or `auto`) is [`Kernel::detected`].
+    pub fn from_request(value: &str) -> crate::Result<Kernel> {
+        let v = value.trim().to_ascii_lowercase();
+        if v.is_empty() || v == "auto" {
+            return Ok(Self::detected());
+        }
+        let Some(k) = Self::ALL.into_iter().find(|k| k.name() == v) else {
+            return Err(crate::Error::invalid(
+                KERNEL_VAR,
+                format!("{value:?} is not one of scalar, avx2, avx512, auto"),
+            ));
+        };
+        if !k.supported() {
+            let have: Vec<_> = Self::supported_kernels().iter().map(|k| k.name()).collect();
+            return Err(crate::Error::invalid(
+                KERNEL_VAR,
+                format!(
+                    "this CPU cannot run the {} kernels (it supports {})",
+                    k.name(),
+                    have.join(", ")
+                ),
+            ));
+        }
+        Ok(k)
+    }
+}
+
+impl std::fmt::Display for Kernel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Kernel {
+    type Err = crate::Error;
+
+    fn from_str(s: &str) -> crate::Result<Kernel> {
+        Kernel::from_request(s)
+    }
+}
+
+/// `GIRL_CPU_KERNEL` as read at the first call: the variant, or why the request was refused.
+fn choice() -> &'static Result<Kernel, String> {
+    static CHOICE: OnceLock<Result<Kernel, String>> = OnceLock::new();
+    CHOICE.get_or_init(|| {
+        let value = std::env::var(KERNEL_VAR).unwrap_or_default();
+        Kernel::from_request(&value).map_err(|e| match e {
+            crate::Error::Invalid { reason, .. } => reason,
+            e => e.to_string(),
+        })
+    })
+}
+
+/// The kernel variant of this process: `GIRL_CPU_KERNEL` if set (read once), else the widest
+/// the CPU has. An invalid request is an error here; programs check it before their first
+/// update (`runtime::configure`, `girl`'s trainer), so that a forced variant is never ignored
+/// silently.
+pub fn kernel_choice() -> crate::Result<Kernel> {
+    choice()
+        .clone()
+        .map_err(|reason| crate::Error::invalid(KERNEL_VAR, reason))
+}
+
+/// The kernel variant the loops run: [`kernel_choice`], or [`Kernel::detected`] when the
+/// request was refused (with a warning, once). Always a variant this CPU supports, which is
+/// what makes [`simd_fn!`](crate::simd_fn)'s dispatch sound.
+#[inline]
+pub fn kernel() -> Kernel {
+    match choice() {
+        Ok(k) => *k,
+        Err(reason) => {
+            static WARNED: std::sync::Once = std::sync::Once::new();
+            WARNED.call_once(|| {
+                eprintln!(
+                    "warning: {KERNEL_VAR} refused ({reason}); the CPU kernels run {}",
+                    Kernel::detected()
+                )
+            });
+            Kernel::detected()
+        }
+    }
+}
 
 /// `eˣ` for `x` in about `[−87, 88]` (clamped outside), branch-free so that loops over slices
 /// vectorise: `2^k · p(r)` with `k = round(x / ln 2)`, `r = x − k ln 2` and a degree-6 Taylor
@@ -23,9 +177,10 @@ pub fn exp(x: f32) -> f32 {
 }
 
 /// Defines `fn name(args)` whose body is compiled three times — for AVX-512, for AVX2 + FMA
-/// and for the baseline — and picks the widest the CPU has at run time. The workspace builds
-/// for baseline x86-64, where the element-wise loops of the fused ops get 4-wide SSE2 code;
-/// no floating-point contraction is enabled, so the three give the same bits.
+/// and for the baseline — and runs the one [`kernel`](crate::simd::kernel) picks (the widest
+/// the CPU has, or the one `GIRL_CPU_KERNEL` forces). The workspace builds for baseline
+/// x86-64, where the element-wise loops of the fused ops get 4-wide SSE2 code; no
+/// floating-point contraction is enabled, so the three give the same bits.
 #[macro_export]
 macro_rules! simd_fn {
     ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
@@ -43,17 +198,14 @@ macro_rules! simd_fn {
                 fn v3($($arg: $ty),*) {
                     body($($arg),*)
                 }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has every feature `v4` is compiled for.
+                match $crate::simd::kernel() {
+                    // SAFETY: `kernel()` only returns variants the CPU supports.
                     #[allow(unsafe_code)]
-                    return unsafe { v4($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: the CPU has every feature `v3` is compiled for.
+                    $crate::simd::Kernel::Avx512 => return unsafe { v4($($arg),*) },
+                    // SAFETY: as above.
                     #[allow(unsafe_code)]
-                    return unsafe { v3($($arg),*) };
+                    $crate::simd::Kernel::Avx2 => return unsafe { v3($($arg),*) },
+                    $crate::simd::Kernel::Scalar => {}
                 }
             }
             body($($arg),*)
@@ -263,7 +415,32 @@ mod tests {
         assert!(gemm(&mut c[..3], 2, lhs, rhs, false, 1.0, false).is_err());
     }
 
-    /// A `simd_fn!` function runs (on whichever variant this CPU picks) and computes its body.
+    /// The kernel request is read and checked: every supported name parses to itself, unknown
+    /// names and variants the CPU lacks are errors, and this process's request (the suite runs
+    /// once per forced variant in CI) is one this CPU can honour.
+    #[test]
+    fn kernel_requests_are_checked() {
+        use super::Kernel;
+        for k in Kernel::ALL {
+            match Kernel::from_request(k.name()) {
+                Ok(got) => assert!(k.supported() && got == k),
+                Err(e) => assert!(!k.supported() && e.to_string().contains(k.name()), "{e}"),
+            }
+        }
+        assert_eq!(Kernel::from_request("").unwrap(), Kernel::detected());
+        assert_eq!(Kernel::from_request(" AUTO ").unwrap(), Kernel::detected());
+        assert!(Kernel::from_request("sse9").is_err());
+        assert!(Kernel::Scalar.supported());
+        let k = super::kernel_choice().expect("GIRL_CPU_KERNEL names a variant this CPU has");
+        assert_eq!(super::kernel(), k);
+        if let Ok(v) = std::env::var(super::KERNEL_VAR) {
+            if !v.trim().is_empty() && v.trim() != "auto" {
+                assert_eq!(k.name(), v.trim().to_ascii_lowercase());
+            }
+        }
+    }
+
+    /// A `simd_fn!` function runs (on whichever variant this process runs) and computes its body.
     #[test]
     fn simd_fn_runs_its_body() {
         let mut v = vec![1.5f32; 37];
