@@ -1,13 +1,16 @@
 #!/usr/bin/env bash
 # The tests whose results depend on the CPU kernel variant, once per variant this CPU has
-# (GIRL_CPU_KERNEL, docs/girl-traits.md): the fused ops' parity tests against their candle-op
-# references and the golden outputs (every crate's unit tests; girl-rssm's and girl-grounding's
-# integration tests) and the
-# short form of the learning test (tests/train.rs). .ci/run calls it after scripts/test.sh with
-# LEARNED_ON=widest: the full learning test that test.sh just ran on the widest variant already
-# holds the short form's runs (the same seeds, bit for bit), so that variant's short form is
-# skipped. KERNELS="scalar avx2" picks the variants by hand. Like test.sh, every part runs and the
-# failures are listed at the end.
+# (GIRL_CPU_KERNEL, docs/girl-traits.md):
+# - parity: the fused ops against their candle-op references and the golden outputs (every
+#   crate's unit tests, girl-rssm's and girl-grounding's integration tests);
+# - learning: the short form of the learning test (tests/train.rs).
+# Then the parity tests once more on an emulated CPU without AVX (qemu-user, installed from apt
+# when missing; see the end of this file).
+#
+# .ci/run calls it after scripts/test.sh with LEARNED_ON=widest: the full learning test that
+# test.sh just ran on the widest variant holds the short form's runs (the same seeds, bit for
+# bit), so that variant's short form is skipped. KERNELS="scalar avx2" picks the variants by
+# hand. Like test.sh, every part runs and the failures are listed at the end.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 export CANDLE_NUM_THREADS="${CANDLE_NUM_THREADS:-1}"
@@ -51,6 +54,36 @@ for k in $variants; do
         fi
     done
 done
+
+# A CPU with neither AVX2 nor FMA, emulated (qemu-x86_64 -cpu Nehalem: SSE4.2, no AVX): there the
+# `gemm` crate behind candle's matmul runs its scalar kernels too, which GIRL_CPU_KERNEL cannot
+# force. The parity tests only; the learning test would take hours under emulation.
+# EMULATE=0 skips it; qemu-user is installed from apt when missing.
+if [ "${EMULATE:-1}" = 1 ] && [ "$(uname -m)" = x86_64 ]; then
+    if ! command -v qemu-x86_64 >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
+        SUDO=""
+        [ "$(id -u)" = 0 ] || SUDO="sudo"
+        echo "== installing qemu-user (apt) for the emulated CPU without AVX"
+        $SUDO apt-get update -qq >/dev/null
+        DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends qemu-user >/dev/null
+    fi
+    if command -v qemu-x86_64 >/dev/null 2>&1; then
+        t0=$SECONDS
+        echo "== emulated CPU without AVX (qemu-x86_64 -cpu Nehalem): parity"
+        if GIRL_CPU_KERNEL=scalar CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_RUNNER="qemu-x86_64 -cpu Nehalem" \
+            cargo test -q --workspace --lib --no-fail-fast \
+            --test gradients --test training --test dfm --test weights --test shapes \
+            --test dinov2_golden --test conformance --test msae_training; then
+            echo "== emulated: parity ok ($((SECONDS - t0)) s)"
+        else
+            echo "== emulated: parity FAILED ($((SECONDS - t0)) s)"
+            failed+=("emulated CPU without AVX: parity")
+        fi
+    else
+        echo "== no qemu-x86_64: the emulated CPU without AVX is not tested"
+    fi
+fi
+
 echo "== test-kernels.sh took $((SECONDS - started)) s"
 if [ ${#failed[@]} -gt 0 ]; then
     echo "== FAILED:"

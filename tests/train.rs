@@ -389,8 +389,12 @@ fn small_agent_beats_random_on_native_reach() {
 
 /// Env steps of the learning tests' runs (1 000 updates after the 500-step prefill).
 const LEARN_STEPS: u64 = 1500;
-/// Least late / untrained return ratio over the seeds. Measured (docs/benchmarks.md, "Learning
-/// test"): TO BE MEASURED.
+/// Least late / untrained return ratio over the seeds. Measured with `scripts/learning-runs.sh`
+/// and by this test (docs/benchmarks.md, "Learning test"; the `avx2` and `scalar` variants give
+/// the same bits on an AVX2 + FMA CPU): late returns 17.3, 16.1, 16.7, 20.0 for seeds 0–3, the
+/// policy after 100 updates 5.9, 5.2, 4.3, 6.5 — a ratio of 3.2 over the seeds, 2.9–3.9 per
+/// seed. The threshold leaves a third of that for runs that round differently.
 const LEARN_GAIN: f64 = 2.0;
-/// Least late / untrained return ratio of any one seed.
+/// Least late / untrained return ratio of any one seed (a seed that does not learn scores about
+/// 1); measured 2.9–3.9.
 const LEARN_SEED_GAIN: f64 = 1.3;

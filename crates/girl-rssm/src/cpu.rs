@@ -513,6 +513,7 @@ mod packed_tests {
     }
 
     fn packed_product_matches_gemm_on(variant: Kernel) {
+        let (mut same, mut total) = (0, 0);
         for &(m, k, n) in &[(7, 13, 150), (50, 31, 64), (3, 5, 1), (5, 70, 200)] {
             let x: Vec<f32> = (0..m * k)
                 .map(|i| ((i * 7) % 13) as f32 / 6.0 - 1.0)
@@ -527,6 +528,12 @@ mod packed_tests {
                 let (mut a, mut b) = (init.clone(), init);
                 gemm_packed(&mut a, Mat::dense(&x, m, k), &packed, accumulate).unwrap();
                 gemm(&mut b, Mat::dense(&x, m, k), wv, accumulate).unwrap();
+                same += a
+                    .iter()
+                    .zip(&b)
+                    .filter(|(p, q)| p.to_bits() == q.to_bits())
+                    .count();
+                total += a.len();
                 for (p, q) in a.iter().zip(&b) {
                     assert!(
                         (p - q).abs() < 1e-4 * (1.0 + q.abs()),
@@ -535,6 +542,9 @@ mod packed_tests {
                 }
             }
         }
+        // how often the packed kernel's rounding equals the `gemm` crate's (docs/benchmarks.md,
+        // "Kernel variants")
+        eprintln!("packed vs gemm [{variant}]: {same}/{total} values bit-equal");
     }
 
     /// Timing of the recurrence's largest product, packed against the `gemm` crate (run with

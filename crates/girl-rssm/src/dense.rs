@@ -441,6 +441,7 @@ mod tests {
         let w = Var::from_tensor(&noise.randn((k, m), DType::F32, &dev).unwrap()).unwrap();
         let b = Var::from_tensor(&noise.randn(m, DType::F32, &dev).unwrap()).unwrap();
         let r = noise.randn((n, m), DType::F32, &dev).unwrap();
+        let (mut worst_val, mut worst_grad) = (0.0f32, 0.0f32);
         for act in [
             DenseAct::Identity,
             DenseAct::Elu,
@@ -451,7 +452,9 @@ mod tests {
                 let bb = bias.then(|| b.as_tensor());
                 let yf = dense(x.as_tensor(), w.as_tensor(), bb, act).unwrap();
                 let yo = dense_ops(x.as_tensor(), w.as_tensor(), bb, act).unwrap();
-                assert!(max_err(&yf, &yo) < 1e-4, "{act:?} {bias}: values");
+                let ev = max_err(&yf, &yo);
+                worst_val = worst_val.max(ev);
+                assert!(ev < 1e-4, "{act:?} {bias}: values");
                 let gf = (&yf * &r).unwrap().sum_all().unwrap().backward().unwrap();
                 let go = (&yo * &r).unwrap().sum_all().unwrap().backward().unwrap();
                 let mut vars = vec![&x, &w];
@@ -465,11 +468,16 @@ mod tests {
                     );
                     let scale = max_err(o, &o.zeros_like().unwrap()).max(1e-3);
                     let e = max_err(a, o) / scale;
+                    worst_grad = worst_grad.max(e);
                     assert!(e < 1e-4, "{act:?} bias {bias}: gradient error {e}");
                 }
                 assert_eq!(gf.get(b.as_tensor()).is_some(), bias);
             }
         }
+        eprintln!(
+            "dense parity [{}]: values {worst_val:.1e} (< 1e-4), gradients {worst_grad:.1e} (< 1e-4)",
+            girl_traits::simd::kernel()
+        );
     }
 
     /// The fused bias + activation against candle's broadcast add and activation.

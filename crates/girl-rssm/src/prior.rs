@@ -163,8 +163,9 @@ mod tests {
             (m, loss.backward().unwrap())
         };
         let ((mf, gf), (mo, go)) = (run(true), run(false));
-        assert!(max_rel(mf.mean(), mo.mean()) < 1e-5);
-        assert!(max_rel(mf.std(), mo.std()) < 1e-5);
+        let out = max_rel(mf.mean(), mo.mean()).max(max_rel(mf.std(), mo.std()));
+        assert!(out < 1e-5, "outputs differ: {out}");
+        let mut worst = 0.0f32;
         let mut checked = 0;
         for (name, var) in model.vars().iter().filter(|(n, _)| n.starts_with("prior.")) {
             let (a, b) = (
@@ -172,6 +173,7 @@ mod tests {
                 go.get(var.as_tensor()).unwrap(),
             );
             let e = max_rel(a, b);
+            worst = worst.max(e);
             assert!(e < 1e-4, "gradient of {name}: {e}");
             checked += 1;
         }
@@ -181,7 +183,12 @@ mod tests {
                 gf.get(v.as_tensor()).unwrap(),
                 go.get(v.as_tensor()).unwrap(),
             );
+            worst = worst.max(e);
             assert!(e < 1e-4, "input gradient: {e}");
         }
+        eprintln!(
+            "prior heads parity [{}]: outputs {out:.1e} (< 1e-5), gradients {worst:.1e} (< 1e-4)",
+            girl_traits::simd::kernel()
+        );
     }
 }

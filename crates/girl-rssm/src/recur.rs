@@ -565,19 +565,23 @@ mod tests {
         };
         let (pf, gf) = run(RollPath::Fused);
         let (po, go) = run(RollPath::Ops);
+        let (mut worst_out, mut worst_grad) = (0.0f32, 0.0f32);
         for (a, b) in [
             (&pf.h, &po.h),
             (&pf.z, &po.z),
             (pf.dist.mean(), po.dist.mean()),
             (pf.dist.std(), po.dist.std()),
         ] {
-            assert!(max_rel(a, b) < 1e-5, "outputs differ: {}", max_rel(a, b));
+            let e = max_rel(a, b);
+            worst_out = worst_out.max(e);
+            assert!(e < 1e-5, "outputs differ: {e}");
         }
         let mut checked = 0;
         for (name, var) in model.vars() {
             match (gf.get(var.as_tensor()), go.get(var.as_tensor())) {
                 (Some(a), Some(b)) => {
                     let e = max_rel(a, b);
+                    worst_grad = worst_grad.max(e);
                     assert!(e < 1e-4, "gradient of {name} differs: {e}");
                     checked += 1;
                 }
@@ -592,5 +596,11 @@ mod tests {
             go.get(embed.as_tensor()).unwrap(),
         );
         assert!(e < 1e-4, "embedding gradient differs: {e}");
+        // the margins per kernel variant (docs/benchmarks.md, "Kernel variants")
+        eprintln!(
+            "roll parity [{}]: outputs {worst_out:.1e} (< 1e-5), gradients {:.1e} (< 1e-4)",
+            girl_traits::simd::kernel(),
+            worst_grad.max(e)
+        );
     }
 }
