@@ -7,8 +7,9 @@
 # Then the parity tests once more on an emulated CPU without AVX (qemu-user, installed from apt
 # when missing; see the end of this file).
 #
-# .ci/run calls it after scripts/test.sh with LEARNED_ON=widest: the full learning test that
-# test.sh just ran on the widest variant holds the short form's runs (the same seeds, bit for
+# .ci/run calls it after scripts/test.sh with LEARNED_ON set to the variant test.sh ran
+# (`widest` unless GIRL_CPU_KERNEL forced one): the full learning test that test.sh just ran
+# there holds the short form's runs (the same seeds, bit for
 # bit), so that variant's short form is skipped. KERNELS="scalar avx2" picks the variants by
 # hand. Like test.sh, every part runs and the failures are listed at the end.
 set -uo pipefail
@@ -23,7 +24,7 @@ fi
 widest=${variants##* }
 [ -n "${KERNELS:-}" ] && variants=$KERNELS
 learned_on=${LEARNED_ON:-}
-[ "$learned_on" = widest ] && learned_on=$widest
+case "$learned_on" in widest | auto) learned_on=$widest ;; esac
 echo "== kernel variants: $variants"
 started=$SECONDS
 failed=()

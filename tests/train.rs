@@ -175,9 +175,10 @@ fn random_return(env: &str, episodes: u64) -> f64 {
 
 // ---------------------------------------------------------------------------------------------
 // Learning tests: several seeds of one protocol, a statistic over them, and a margin measured on
-// every CPU kernel variant this repository's machines have (the float rounding of the kernels
-// differs, so each variant's runs differ: docs/benchmarks.md, "Learning test"). Each seed's run
-// is reproducible on one machine and one variant; nothing here compares bits across variants.
+// every CPU kernel variant this repository's machines have (where the kernels round differently,
+// the runs differ; on an AVX2 + FMA CPU `scalar` and `avx2` give the same bits:
+// docs/benchmarks.md, "Learning test"). Each seed's run is reproducible on one machine and one
+// variant; nothing here compares bits across variants.
 // ---------------------------------------------------------------------------------------------
 
 /// One seed of the learning protocol: the small GIRL-NoGround preset on `native/reach` (dense
