@@ -233,6 +233,16 @@ impl Agent {
         self.cfg.normalise_states && self.layout.state_dim > 0 && self.state_norm.is_none()
     }
 
+    /// Rows of history a replay batch should carry before each sequence: W − 1 for a grounder
+    /// that reads a window of W states (the MSAE), so that its c_t at a sequence's first
+    /// positions is the one it gives while acting; 0 otherwise.
+    pub fn history_rows(&self) -> usize {
+        match self.grounder.input() {
+            girl_traits::GrounderInput::StateWindow { window } => window.saturating_sub(1),
+            _ => 0,
+        }
+    }
+
     fn multitask(&self) -> bool {
         self.tasks > 1
     }
@@ -247,12 +257,14 @@ impl Agent {
         let normalised;
         let batch = match &self.state_norm {
             Some(n) => {
+                let norm = |v: &[f32]| {
+                    let mut v = v.to_vec();
+                    n.apply(&mut v);
+                    v
+                };
                 normalised = Batch {
-                    states: {
-                        let mut s = batch.states.clone();
-                        n.apply(&mut s);
-                        s
-                    },
+                    states: norm(&batch.states),
+                    history_states: norm(&batch.history_states),
                     ..batch.clone()
                 };
                 &normalised
@@ -292,6 +304,7 @@ impl Agent {
         let wm_vars = self.wm_opt.vars();
         let wm_norm = clip_grad_norm(&mut grads, &wm_vars, self.cfg.wm_grad_clip)?;
         self.wm_opt.step(&grads)?;
+        self.grounder.step_own(&grads)?;
         self.grounder.after_update(env_step, aux_value)?;
         match &loss.per_task {
             Some(per) => {
@@ -473,6 +486,7 @@ impl Agent {
                 .into_iter()
                 .map(|(k, v)| (k, v.as_tensor().clone())),
         );
+        out.extend(self.grounder.state_tensors("grounder.")?);
         out.extend(self.wm_opt.state("opt.wm.")?);
         out.extend(self.ac.state()?);
         Ok(out)
@@ -493,6 +507,7 @@ impl Agent {
         for (k, v) in self.grounder.indexed_vars("grounder.") {
             v.set(&get(&k, &v)?)?;
         }
+        self.grounder.load_state_tensors("grounder.", t)?;
         self.wm_opt.load_state("opt.wm.", t)?;
         self.ac.load_state(t)?;
         Ok(())

@@ -39,8 +39,11 @@ pub fn observations(b: &Batch, layout: &StepLayout, device: &Device) -> Result<O
 }
 
 /// Windows of the last `w` states ending at every position of every sequence, `[B·T, w, d_s]`,
-/// with the mask `[B·T, w]` that is 0 before an episode start and before the sequence start:
-/// a window is never filled with another episode's states.
+/// with the mask `[B·T, w]` that is 0 before an episode start: a window is never filled with
+/// another episode's states. Before a sequence's first step a window reads the batch's history
+/// rows ([`Batch::history_states`], sampled with [`crate::replay::Replay::sample_with_history`]),
+/// so that with `history ≥ w − 1` every position sees the past it sees while acting; without
+/// history the window stops at the sequence start.
 pub fn state_windows(
     b: &Batch,
     layout: &StepLayout,
@@ -55,22 +58,41 @@ pub fn state_windows(
         )
         .into());
     }
-    let (bs, t) = (b.batch, b.seq);
+    let (bs, t, hist) = (b.batch, b.seq, b.history);
+    if b.history_states.len() != bs * hist * d || b.history_mask.len() != bs * hist {
+        return Err(TraitsError::shape(
+            "batch history (states, mask)",
+            (bs * hist * d, bs * hist),
+            (b.history_states.len(), b.history_mask.len()),
+        )
+        .into());
+    }
     let mut win = vec![0f32; bs * t * w * d];
     let mut mask = vec![0f32; bs * t * w];
     for s in 0..bs {
         for i in 0..t {
             let pos = s * t + i;
-            // walk back from i while inside the episode (the sequence's first step is marked
-            // is_first by the replay, so windows also stop at the sequence start)
-            for k in 0..w.min(i + 1) {
-                let src = s * t + i - k;
-                let slot = w - 1 - k;
-                win[(pos * w + slot) * d..(pos * w + slot + 1) * d]
-                    .copy_from_slice(&b.states[src * d..(src + 1) * d]);
-                mask[pos * w + slot] = 1.0;
-                if b.is_first[src] > 0.5 {
-                    break;
+            for k in 0..w {
+                let slot = (pos * w + w - 1 - k) * d;
+                if k <= i {
+                    // inside the sequence
+                    let src = s * t + i - k;
+                    win[slot..slot + d].copy_from_slice(&b.states[src * d..(src + 1) * d]);
+                    mask[pos * w + w - 1 - k] = 1.0;
+                    // an episode start ends the window; the sequence's first step is marked
+                    // is_first for the model, and the history mask says whether its episode
+                    // goes on before it
+                    if k < i && b.is_first[src] > 0.5 || k == i && hist == 0 {
+                        break;
+                    }
+                } else {
+                    let back = k - i; // 1 = the row just before the sequence
+                    if back > hist || b.history_mask[s * hist + hist - back] < 0.5 {
+                        break;
+                    }
+                    let src = s * hist + hist - back;
+                    win[slot..slot + d].copy_from_slice(&b.history_states[src * d..(src + 1) * d]);
+                    mask[pos * w + w - 1 - k] = 1.0;
                 }
             }
         }

@@ -3,11 +3,12 @@
 use std::path::PathBuf;
 
 use girl_grounding::{
-    ConstantConfig, Dinov2GrounderConfig, DistillingConfig, GrounderConfig, MsaeConfig, VaeConfig,
+    ConstantConfig, Dinov2GrounderConfig, DistillingConfig, GrounderConfig, MsaeConfig,
+    StudentConfig, VaeConfig,
 };
 use girl_rssm::{ObsConfig, RssmConfig};
 use girl_traits::Error as TraitsError;
-use girl_trust::{AdaptiveConfig, TrustRegionConfig, WarmStart};
+use girl_trust::{AdaptiveConfig, ControllerConfig, Rule, TrustRegionConfig, WarmStart};
 use serde::{Deserialize, Serialize};
 
 use crate::actor_critic::ActorCriticConfig;
@@ -23,6 +24,9 @@ pub enum Preset {
     /// GIRL: grounded prior (DINOv2 for pixels, the MSAE for states), adaptive trust region,
     /// K = 5 priors, intrinsic EIG bonus.
     Girl,
+    /// GIRL with the paper's dual update as written (eq:delta_update, eq:beta_update: the
+    /// `literal` rule) in place of the controller; everything else as GIRL.
+    GirlLiteral,
     /// GIRL-NoGround: a learned constant in place of c_t.
     NoGround,
     /// GIRL-FixedBeta: β fixed at 1.
@@ -39,8 +43,9 @@ pub enum Preset {
 
 impl Preset {
     /// Every preset, in the paper's table order.
-    pub const ALL: [Preset; 7] = [
+    pub const ALL: [Preset; 8] = [
         Self::Girl,
+        Self::GirlLiteral,
         Self::NoGround,
         Self::FixedBeta,
         Self::Vae,
@@ -53,6 +58,7 @@ impl Preset {
     pub fn name(self) -> &'static str {
         match self {
             Self::Girl => "GIRL",
+            Self::GirlLiteral => "GIRL-Literal",
             Self::NoGround => "GIRL-NoGround",
             Self::FixedBeta => "GIRL-FixedBeta",
             Self::Vae => "GIRL-VAE",
@@ -112,6 +118,23 @@ impl AgentConfig {
         self.trust.build()?;
         self.actor_critic.validate()?;
         self.update.validate()?;
+        if let TrustRegionConfig::Adaptive(AdaptiveConfig {
+            rule: Rule::Controller(k),
+            ..
+        }) = &self.trust
+        {
+            if k.drift_floor != self.rssm.loss.free_nats {
+                return Err(TraitsError::invalid(
+                    "trust.rule.drift_floor",
+                    format!(
+                        "{} differs from rssm.loss.free_nats = {}: the controller bounds the drift \
+                         above the loss's free-nats floor, so set both",
+                        k.drift_floor, self.rssm.loss.free_nats
+                    ),
+                )
+                .into());
+            }
+        }
         if self.grounder.d_g() != self.rssm.grounding_dim {
             return Err(TraitsError::shape(
                 "grounder d_g vs rssm grounding_dim",
@@ -177,7 +200,7 @@ impl Preset {
         };
         let constant = GrounderConfig::Constant(ConstantConfig::paper());
         let grounder = match self {
-            Self::Girl | Self::FixedBeta | Self::NoIntrinsic => grounded()?,
+            Self::Girl | Self::GirlLiteral | Self::FixedBeta | Self::NoIntrinsic => grounded()?,
             Self::NoGround | Self::Dreamer => constant,
             Self::Vae => {
                 if env.pixels.is_none() {
@@ -203,6 +226,11 @@ impl Preset {
                 }
                 GrounderConfig::DistilledCnn(DistillingConfig {
                     teacher: dinov2(self.name())?,
+                    student: if paper {
+                        StudentConfig::paper()
+                    } else {
+                        StudentConfig::cpu_small()
+                    },
                     ..DistillingConfig::default()
                 })
             }
@@ -219,9 +247,17 @@ impl Preset {
         };
         let trust = match self {
             Self::FixedBeta | Self::Dreamer => TrustRegionConfig::Fixed { beta: 1.0 },
-            _ => TrustRegionConfig::Adaptive(AdaptiveConfig {
+            Self::GirlLiteral => TrustRegionConfig::Adaptive(AdaptiveConfig {
                 warm_start: Some(warm),
                 ..AdaptiveConfig::paper()
+            }),
+            _ => TrustRegionConfig::Adaptive(AdaptiveConfig {
+                warm_start: Some(warm),
+                rule: Rule::Controller(ControllerConfig {
+                    drift_floor: rssm.loss.free_nats,
+                    ..ControllerConfig::default()
+                }),
+                ..AdaptiveConfig::controlled()
             }),
         };
         if self == Self::Dreamer {
@@ -268,7 +304,10 @@ fn set_d_g(g: &mut GrounderConfig, d: usize) {
         GrounderConfig::Dinov2(c) => c.d_g = d,
         GrounderConfig::Msae(c) => c.d_g = d,
         GrounderConfig::Vae(c) => c.d_g = d,
-        GrounderConfig::DistilledCnn(c) => c.teacher.d_g = d,
+        GrounderConfig::DistilledCnn(c) => {
+            c.teacher.d_g = d;
+            c.student.d_g = d;
+        }
         GrounderConfig::Constant(c) => c.d_g = d,
     }
 }

@@ -111,6 +111,15 @@ pub struct Batch {
     pub tasks: Vec<u32>,
     /// `[B, T, feature_dim]`.
     pub features: Vec<f32>,
+    /// Rows of context before each window ([`Replay::sample_with_history`]; 0 from
+    /// [`Replay::sample`]).
+    pub history: usize,
+    /// The states of those rows `[B, history, state_dim]`, oldest first: the past a window
+    /// grounder (the MSAE) reads at the window's first positions.
+    pub history_states: Vec<f32>,
+    /// `[B, history]`: 1 where the row is stored and belongs to the episode of the window's
+    /// first step (no episode start between it and the window), 0 otherwise.
+    pub history_mask: Vec<f32>,
 }
 
 impl Batch {
@@ -124,6 +133,11 @@ impl Batch {
             if b.seq != out.seq {
                 return Err(TraitsError::shape("batch sequence length", out.seq, b.seq).into());
             }
+            if b.history != out.history {
+                return Err(
+                    TraitsError::shape("batch history length", out.history, b.history).into(),
+                );
+            }
             out.batch += b.batch;
             out.states.extend(b.states);
             out.pixels.extend(b.pixels);
@@ -133,6 +147,8 @@ impl Batch {
             out.is_terminal.extend(b.is_terminal);
             out.tasks.extend(b.tasks);
             out.features.extend(b.features);
+            out.history_states.extend(b.history_states);
+            out.history_mask.extend(b.history_mask);
         }
         Ok(out)
     }
@@ -342,6 +358,20 @@ impl Replay {
 
     /// B windows of T consecutive steps with uniformly drawn starts.
     pub fn sample(&self, batch: usize, seq: usize, rng: &mut impl Rng) -> Result<Batch> {
+        self.sample_with_history(batch, seq, 0, rng)
+    }
+
+    /// [`Replay::sample`] with the states of the `history` rows before each window and their
+    /// mask ([`Batch::history_states`], [`Batch::history_mask`]), so that a window grounder
+    /// sees at a window's first positions the same past it sees while acting. The windows are
+    /// the ones [`Replay::sample`] draws from the same generator.
+    pub fn sample_with_history(
+        &self,
+        batch: usize,
+        seq: usize,
+        history: usize,
+        rng: &mut impl Rng,
+    ) -> Result<Batch> {
         if batch == 0 || seq == 0 {
             return Err(TraitsError::invalid(
                 "replay sample",
@@ -358,7 +388,39 @@ impl Replay {
         let starts: Vec<u64> = (0..batch)
             .map(|_| oldest + rng.random_range(0..span))
             .collect();
-        Ok(self.gather(&starts, seq, true))
+        let mut out = self.gather(&starts, seq, true);
+        self.add_history(&mut out, &starts, history);
+        Ok(out)
+    }
+
+    /// Fills the history fields of a batch gathered at `starts`: walking back from each
+    /// start, a row counts while it is stored (not older than the oldest row) and no episode
+    /// starts after it (the start row's own flag included).
+    fn add_history(&self, out: &mut Batch, starts: &[u64], history: usize) {
+        let d = self.layout.state_dim;
+        out.history = history;
+        out.history_states = vec![0.0; starts.len() * history * d];
+        out.history_mask = vec![0.0; starts.len() * history];
+        if history == 0 {
+            return;
+        }
+        let cap = self.config.capacity as u64;
+        let oldest = self.total - self.len() as u64;
+        for (b, &start) in starts.iter().enumerate() {
+            let mut row = start;
+            for k in 1..=history {
+                // `row` is the newest row already in the episode; stop at its episode start
+                if self.cols.first[(row % cap) as usize] != 0 || row == oldest {
+                    break;
+                }
+                row -= 1;
+                let s = (row % cap) as usize;
+                let slot = b * history + history - k;
+                out.history_states[slot * d..(slot + 1) * d]
+                    .copy_from_slice(&self.cols.states[s * d..(s + 1) * d]);
+                out.history_mask[slot] = 1.0;
+            }
+        }
     }
 
     /// One window of `seq` rows starting `offset` rows after the oldest stored row, as a batch
@@ -390,6 +452,9 @@ impl Replay {
             is_terminal: Vec::with_capacity(n),
             tasks: Vec::with_capacity(n),
             features: Vec::with_capacity(n * l.feature_dim),
+            history: 0,
+            history_states: Vec::new(),
+            history_mask: Vec::new(),
         };
         let cap = self.config.capacity as u64;
         let c = &self.cols;

@@ -495,7 +495,12 @@ impl Trainer {
         for (t, r) in self.replays.iter().enumerate() {
             let n = self.cfg.batch / tasks + usize::from(t < self.cfg.batch % tasks);
             if n > 0 {
-                parts.push(r.sample(n, self.cfg.seq, self.sample_noise.rng())?);
+                parts.push(r.sample_with_history(
+                    n,
+                    self.cfg.seq,
+                    self.agent.history_rows(),
+                    self.sample_noise.rng(),
+                )?);
             }
         }
         Batch::concat(parts)

@@ -182,3 +182,88 @@ fn a_truncated_chunk_is_a_clear_error() {
     ));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The MSAE's c_t at a training position equals its c_t on the episode's own stream from its
+/// start (what the agent sees while acting): sampled sequences carry W − 1 rows of history, so
+/// a sequence's first positions see their real past, cut only at true episode starts. Without
+/// the history, positions near a sequence start see fewer states and their c_t differs.
+#[test]
+fn window_grounding_matches_the_episode_stream() {
+    use candle_core::Device;
+    use girl::batch::{ground, observations};
+    use girl_grounding::MsaeConfig;
+
+    let layout = StepLayout {
+        state_dim: 3,
+        pixels: None,
+        action_dim: 1,
+        feature_dim: 0,
+    };
+    let mut r = Replay::new(layout, cfg(1000)).unwrap();
+    // episodes of several lengths, some shorter than the window; every state is unique
+    let lengths = [23usize, 40, 9, 31, 18];
+    let mut where_: std::collections::HashMap<u32, (usize, usize)> = Default::default();
+    let (mut row, mut starts) = (0usize, Vec::new());
+    for &len in &lengths {
+        starts.push(row);
+        for t in 0..len {
+            let g = row as f32;
+            let state = [(g * 0.37).sin(), (g * 0.11).cos(), g / 100.0];
+            where_.insert(state[2].to_bits(), (starts.len() - 1, t));
+            r.push(&StepRecord {
+                state: Some(&state),
+                pixels: None,
+                action: &[0.1],
+                reward: 0.0,
+                is_first: t == 0,
+                is_terminal: t + 1 == len,
+                task: 0,
+                features: None,
+            })
+            .unwrap();
+            row += 1;
+        }
+    }
+    let dev = Device::Cpu;
+    let g = MsaeConfig {
+        d_g: 8,
+        ..MsaeConfig::cpu_small(3)
+    }
+    .build(&dev)
+    .unwrap();
+    let w = 16;
+    let c_of = |b: &girl::replay::Batch| -> Vec<Vec<f32>> {
+        let obs = observations(b, &layout, &dev).unwrap();
+        let c = ground(&g, b, &obs, &layout, &dev).unwrap();
+        let c = c.reshape((b.batch * b.seq, 8)).unwrap();
+        c.to_vec2::<f32>().unwrap()
+    };
+    // the stream: each episode as one sequence from its start
+    let stream: Vec<Vec<Vec<f32>>> = starts
+        .iter()
+        .zip(&lengths)
+        .map(|(&s, &len)| c_of(&r.window(s, len).unwrap()))
+        .collect();
+    let worst = |history: usize| -> f32 {
+        let b = r
+            .sample_with_history(64, 12, history, &mut ChaCha8Rng::seed_from_u64(7))
+            .unwrap();
+        assert_eq!(b.history, history);
+        let c = c_of(&b);
+        let mut worst = 0f32;
+        for (p, c) in c.iter().enumerate() {
+            let (ep, t) = where_[&b.states[p * 3 + 2].to_bits()];
+            for (a, s) in c.iter().zip(&stream[ep][t]) {
+                worst = worst.max((a - s).abs());
+            }
+        }
+        worst
+    };
+    let with = worst(w - 1);
+    let without = worst(0);
+    assert!(with < 1e-5, "with history: c_t differs by {with}");
+    assert!(
+        without > 1e-2,
+        "without history the first positions differ ({without})"
+    );
+}

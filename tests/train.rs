@@ -406,3 +406,125 @@ const LEARN_GAIN: f64 = 2.0;
 /// Least late / first-evaluation return ratio of any one seed (a seed that does not learn
 /// scores about 1); measured 2.9–3.9.
 const LEARN_SEED_GAIN: f64 = 1.3;
+
+/// GIRL-Distill through the whole loop, with the tiny DINOv2 fixture as teacher and
+/// distillation from env step 350 (student lr 10⁻², see [`DISTILL_TAU`]): the student's weights change (its own Adam, stepped from
+/// the update's gradients), its loss falls below τ, the teacher retires, and a run stopped
+/// before retirement and again after it, then resumed, ends with the same weights, student and
+/// schedule included, as an uninterrupted one.
+#[test]
+fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
+    use girl::presets::Size;
+    let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("crates/girl-grounding/tests/fixtures/dinov2_tiny/model.safetensors");
+    let cfg = |steps: u64| {
+        let opts = EnvOptions {
+            obs: ObsMode::Pixels,
+            width: 32,
+            height: 32,
+            // runs stop at the end of an episode: short ones put the stops where asked
+            max_episode_steps: Some(50),
+            ..EnvOptions::default()
+        };
+        let mut cfg = RunConfig::new(
+            "native/reach",
+            opts,
+            Preset::Distill,
+            Size::Small,
+            5,
+            Some(weights.clone()),
+        )
+        .unwrap();
+        cfg.steps = steps;
+        cfg.prefill = 300;
+        cfg.batch = 4;
+        cfg.seq = 8;
+        cfg.env_steps_per_update = 2;
+        cfg.eval_every = 0;
+        cfg.eval_episodes = 1;
+        cfg.checkpoint_every = 1_000_000;
+        cfg.log_every = 1;
+        cfg.dfm_horizon = 5;
+        cfg.with_overrides(&[
+            "agent.grounder.distill.start_step=350".into(),
+            format!("agent.grounder.distill.tau={DISTILL_TAU}"),
+            "agent.grounder.distill.patience=5".into(),
+            "agent.grounder.distill.lr=0.01".into(),
+            "agent.grounder.student.channels=[8,16]".into(),
+        ])
+        .unwrap()
+    };
+    let student = |w: &[(String, Vec<f32>)]| -> Vec<Vec<f32>> {
+        w.iter()
+            .filter(|(k, _)| k.starts_with("grounder.student."))
+            .map(|(_, v)| v.clone())
+            .collect()
+    };
+    // uninterrupted
+    let a = tmp("distill-a");
+    let mut t = Trainer::open(&a, cfg(700)).unwrap().quiet();
+    let init = student(&t.weights().unwrap());
+    assert!(
+        !init.is_empty(),
+        "the student's weights are in the checkpoint"
+    );
+    assert!(
+        t.agent().grounder().feature_dim().is_some(),
+        "the teacher grounds first"
+    );
+    t.run().unwrap();
+    let want = t.weights().unwrap();
+    assert!(
+        student(&want).iter().zip(&init).any(|(a, b)| a != b),
+        "the student never trained"
+    );
+    // the distillation losses: logged from the start step until retirement, falling below τ
+    let losses: Vec<f64> = std::fs::read_to_string(t.metrics_path())
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|l| l["kind"] == "train")
+        .filter_map(|l| l["metrics"]["grounder_loss"].as_f64())
+        .collect();
+    eprintln!("distillation losses: {losses:?}");
+    assert!(
+        t.agent().grounder().feature_dim().is_none(),
+        "the teacher never retired"
+    );
+    assert!(losses.len() >= 5, "{} distillation updates", losses.len());
+    assert!(losses[0] > DISTILL_TAU, "the first loss is already below τ");
+    assert!(losses[losses.len() - 5..].iter().all(|&l| l < DISTILL_TAU));
+    assert!(
+        losses[0] > 20.0 * losses[losses.len() - 1],
+        "the loss did not fall"
+    );
+    // stopped before retirement (at 400) and after it, resumed each time
+    let b = tmp("distill-b");
+    for steps in [400, 600, 700] {
+        let mut t = Trainer::open(&b, cfg(steps)).unwrap().quiet();
+        t.run().unwrap();
+        let retired = t.agent().grounder().feature_dim().is_none();
+        assert_eq!(
+            retired,
+            steps > 400,
+            "stopped at {steps}: retired = {retired}"
+        );
+    }
+    let t = Trainer::open(&b, cfg(700)).unwrap().quiet();
+    let got = t.weights().unwrap();
+    assert_eq!(want.len(), got.len());
+    for ((kw, w), (kg, g)) in want.iter().zip(&got) {
+        assert_eq!(kw, kg);
+        assert!(
+            w.iter().zip(g).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "{kw} differs after resume"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}
+
+/// τ_distill of the Distill test: the paper's 0.05. With the test's student lr of 10⁻² (the
+/// paper's 10⁻³ would need some ten times more updates) the loss falls from about 3.2 to 0.05
+/// in some 55 updates and retires the teacher near env step 470.
+const DISTILL_TAU: f64 = 0.05;

@@ -6,16 +6,24 @@
 //!   `L = mean_t ‖Φ̂_ζ(o_t) − sg(W_proj Φ(o_t))‖²₂` and feeds the loss to a
 //!   [`DistillCriterion`]: the teacher retires at the `patience`-th consecutive loss below
 //!   `τ_distill = 0.05` ("stays below").
-//! * Two ways to drive it: [`Distilling::distill_step`] (its own Adam), or the trait's
-//!   `aux_loss` / `after_update` pair, where the agent's optimiser trains the student (it is in
-//!   `vars()` while distillation runs) on the returned loss and `after_update(env_step, loss)`
-//!   starts distillation and applies the criterion.
+//! * Two ways to drive it: [`Distilling::distill_step`] (loss, backward and step in one), or
+//!   through the agent: `aux_loss` adds eq:distill to the update's loss, `step_own` steps the
+//!   student's own Adam on that backward pass's gradients, and `after_update(env_step, loss)`
+//!   starts distillation and applies the criterion. Either way the student trains with its own
+//!   Adam at the paper's lr (10⁻³), never with the world model's optimiser, and `vars()` (what
+//!   the world-model optimiser trains) is the projection's four variables at every step.
+//! * `state_tensors` holds what a checkpoint needs beyond `vars()`: the student's weights, its
+//!   Adam moments and the schedule (started, the current run below τ, the retirement step), so
+//!   a run resumed before or after retirement continues exactly.
 //! * After retirement `c = LN(Φ̂_ζ(o) + b_proj)` with the teacher's `b_proj` and LN, so `c`
 //!   keeps the form of eq:ct with the student in place of `W_proj Φ`. The student is then
 //!   frozen (no target any more); `b_proj` and the LN keep training.
 
-use candle_core::{Device, Tensor, Var};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use std::collections::HashMap;
+
+use candle_core::backprop::GradStore;
+use candle_core::{DType, Device, Tensor, Var};
+use girl_traits::nn::{restore_tensor, Adam, AdamParams};
 use girl_traits::{Grounder, GrounderInput, ObsBatch};
 use serde::{Deserialize, Serialize};
 
@@ -160,7 +168,7 @@ impl DistillingConfig {
 pub struct Distilling {
     teacher: Dinov2Grounder,
     student: StudentCnn,
-    opt: AdamW,
+    opt: Adam,
     criterion: DistillCriterion,
     active: bool,
 }
@@ -188,14 +196,13 @@ impl Distilling {
             ));
         }
         let student = StudentCnn::new(student, teacher.backbone().device())?;
-        let opt = AdamW::new(
-            student.vars(),
-            ParamsAdamW {
-                lr: cfg.lr,
-                weight_decay: 0.0,
-                ..ParamsAdamW::default()
-            },
-        )?;
+        let named = student
+            .vars()
+            .into_iter()
+            .enumerate()
+            .map(|(i, v)| (i.to_string(), v))
+            .collect();
+        let opt = Adam::new(named, AdamParams::with_lr(cfg.lr))?;
         let active = cfg.start_step == 0;
         Ok(Self {
             teacher,
@@ -259,7 +266,7 @@ impl Distilling {
         let loss = self.distill_loss(pixels)?;
         let value = f64::from(loss.to_scalar::<f32>()?);
         girl_traits::ensure_finite("distillation loss", value)?;
-        self.opt.backward_step(&loss)?;
+        self.opt.step(&loss.backward()?)?;
         self.active = true;
         let retired_now = self.criterion.observe(value, env_step);
         Ok(DistillStep {
@@ -289,21 +296,11 @@ impl Grounder for Distilling {
         Ok(self.teacher.projection().finish(&y)?)
     }
 
+    /// `W_proj`, `b_proj` and the LN's affine parameters, before and after retirement (after
+    /// it `W_proj` gets no gradient and the optimiser leaves it as it is). The student is not
+    /// among them: it trains with its own Adam ([`Grounder::step_own`]).
     fn vars(&self) -> Vec<Var> {
-        let p = self.teacher.projection();
-        if self.retired_at().is_none() {
-            let mut v = p.vars();
-            if self.active {
-                v.extend(self.student.vars());
-            }
-            v
-        } else {
-            vec![
-                p.linear.bias.clone(),
-                p.ln.weight.clone(),
-                p.ln.bias.clone(),
-            ]
-        }
+        self.teacher.projection().vars()
     }
 
     fn is_frozen(&self) -> bool {
@@ -338,6 +335,75 @@ impl Grounder for Distilling {
         Ok(Some(
             self.distill_loss_cached(pixels, obs.features.as_ref())?,
         ))
+    }
+
+    /// One step of the student's Adam while distillation runs (the gradients then hold
+    /// eq:distill's; before the start and after retirement there is nothing to step).
+    fn step_own(&mut self, grads: &GradStore) -> girl_traits::Result<()> {
+        if self.active && self.retired_at().is_none() {
+            self.opt.step(grads)?;
+        }
+        Ok(())
+    }
+
+    fn state_tensors(&self, prefix: &str) -> girl_traits::Result<Vec<(String, Tensor)>> {
+        let mut out: Vec<(String, Tensor)> = self
+            .student
+            .vars()
+            .into_iter()
+            .enumerate()
+            .map(|(i, v)| (format!("{prefix}student.{i}"), v.as_tensor().clone()))
+            .collect();
+        out.extend(self.opt.state(&format!("{prefix}student_opt."))?);
+        let c = &self.criterion;
+        let schedule = [
+            f64::from(u8::from(self.active)),
+            c.below as f64,
+            c.retired_at.map_or(-1.0, |s| s as f64),
+        ];
+        out.push((
+            format!("{prefix}distill_schedule"),
+            Tensor::new(&schedule, &Device::Cpu)?,
+        ));
+        Ok(out)
+    }
+
+    fn load_state_tensors(
+        &mut self,
+        prefix: &str,
+        tensors: &HashMap<String, Tensor>,
+    ) -> girl_traits::Result<()> {
+        for (i, v) in self.student.vars().into_iter().enumerate() {
+            v.set(&restore_tensor(
+                tensors,
+                &format!("{prefix}student.{i}"),
+                &v,
+            )?)?;
+        }
+        self.opt
+            .load_state(&format!("{prefix}student_opt."), tensors)?;
+        let key = format!("{prefix}distill_schedule");
+        let s = tensors
+            .get(&key)
+            .ok_or_else(|| {
+                girl_traits::Error::invalid("checkpoint", format!("tensor `{key}` is missing"))
+            })?
+            .to_dtype(DType::F64)?
+            .flatten_all()?
+            .to_vec1::<f64>()?;
+        let [active, below, retired] = s[..] else {
+            return Err(girl_traits::Error::shape("distill schedule", 3, s.len()));
+        };
+        if !(below >= 0.0 && below.fract() == 0.0 && (retired == -1.0 || retired >= 0.0)) {
+            return Err(girl_traits::Error::invalid(
+                "distill schedule",
+                format!("{s:?} is not a schedule"),
+            ));
+        }
+        self.active = active != 0.0;
+        self.criterion.below = below as usize;
+        self.criterion.retired_at = (retired >= 0.0).then_some(retired as u64);
+        Ok(())
     }
 
     /// Starts distillation at `start_step` and feeds the loss to the retirement criterion.

@@ -265,11 +265,26 @@ fn distilling_conforms_before_and_after_retirement() {
         teacher_c,
         "the student did not take over"
     );
-    assert_eq!(
-        g.vars().len(),
-        3,
-        "after retirement only b_proj and the LN train"
+    assert_eq!(g.vars().len(), 4, "the optimised list never changes");
+    // after retirement only b_proj and the LN get gradients; W_proj and the student none
+    let grads = g
+        .ground(&obs)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let vars = g.vars();
+    assert!(
+        grads.get(vars[0].as_tensor()).is_none(),
+        "W_proj still trains"
     );
+    assert!(vars[1..].iter().all(|v| grads.get(v.as_tensor()).is_some()));
+    assert!(g
+        .student()
+        .vars()
+        .iter()
+        .all(|v| grads.get(v.as_tensor()).is_none()));
 }
 
 #[test]
@@ -328,16 +343,92 @@ fn distilling_through_the_trait_hooks() {
         .aux_loss(&obs, &mut noise)
         .unwrap()
         .expect("distillation loss after start_step");
-    assert!(
-        g.vars().len() > 4,
-        "the student must train while distilling"
-    );
+    // the student trains with its own Adam on the update's gradients; vars() stays the same
+    let student_before: Vec<Vec<f32>> = g
+        .student()
+        .vars()
+        .iter()
+        .map(|v| values(v.as_tensor()))
+        .collect();
+    g.step_own(&l.backward().unwrap()).unwrap();
+    assert_eq!(g.vars().len(), 4);
+    let moved = g
+        .student()
+        .vars()
+        .iter()
+        .zip(&student_before)
+        .filter(|(v, b)| values(v.as_tensor()) != **b)
+        .count();
+    assert!(moved > 0, "step_own did not move the student");
     let v = f64::from(l.to_scalar::<f32>().unwrap());
     g.after_update(101, Some(v)).unwrap();
     assert_eq!(g.retired_at(), None);
     g.after_update(102, Some(v)).unwrap();
     assert_eq!(g.retired_at(), Some(102));
     assert!(g.aux_loss(&obs, &mut noise).unwrap().is_none());
+}
+
+/// The student's weights, its Adam moments and the schedule survive a checkpoint: a grounder
+/// restored from `state_tensors` (before and after retirement) continues exactly.
+#[test]
+fn distilling_state_round_trips() {
+    let make = || {
+        Distilling::new(
+            teacher(8),
+            &StudentConfig {
+                d_g: 8,
+                channels: vec![8, 16],
+                seed: 3,
+                ..StudentConfig::cpu_small()
+            },
+            DistillConfig {
+                start_step: 0,
+                tau: 1e9,
+                patience: 3,
+                lr: 1e-3,
+            },
+        )
+        .unwrap()
+    };
+    let obs = frames(2, 28);
+    let mut noise = Noise::new(0);
+    let step = |g: &mut Distilling, s: u64, noise: &mut Noise| {
+        g.after_update(s, None).unwrap();
+        if let Some(l) = g.aux_loss(&obs, noise).unwrap() {
+            g.step_own(&l.backward().unwrap()).unwrap();
+            let v = f64::from(l.to_scalar::<f32>().unwrap());
+            g.after_update(s, Some(v)).unwrap();
+        }
+    };
+    let (mut a, mut b) = (make(), make());
+    for s in 0..2 {
+        step(&mut a, s, &mut noise);
+    }
+    let saved: std::collections::HashMap<String, Tensor> =
+        a.state_tensors("grounder.").unwrap().into_iter().collect();
+    // b gets a's projection too (the agent restores vars() itself) and the saved state
+    for (x, y) in b.vars().iter().zip(a.vars()) {
+        x.set(y.as_tensor()).unwrap();
+    }
+    b.load_state_tensors("grounder.", &saved).unwrap();
+    assert_eq!(b.criterion(), a.criterion());
+    for s in 2..6 {
+        step(&mut a, s, &mut Noise::new(s));
+        step(&mut b, s, &mut Noise::new(s));
+    }
+    assert_eq!(
+        a.retired_at(),
+        Some(2),
+        "retired after three losses below τ"
+    );
+    assert_eq!(b.retired_at(), a.retired_at());
+    assert_eq!(
+        values(&a.ground(&obs).unwrap()),
+        values(&b.ground(&obs).unwrap())
+    );
+    let mut missing = saved.clone();
+    missing.remove("grounder.distill_schedule");
+    assert!(make().load_state_tensors("grounder.", &missing).is_err());
 }
 
 #[test]

@@ -1,5 +1,8 @@
 //! Grounders: observations → the grounding vector `c_t ∈ R^{d_g}` (eq:ct).
 
+use std::collections::HashMap;
+
+use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Tensor, Var};
 
 use crate::{Error, Result};
@@ -77,7 +80,9 @@ pub trait Grounder {
     /// `c_t` for every observation, `[N, d_g]`.
     fn ground(&self, obs: &ObsBatch) -> Result<Tensor>;
     /// The variables the world-model optimiser trains (e.g. `W_proj` and the LayerNorm);
-    /// a frozen backbone's weights are never among them.
+    /// a frozen backbone's weights are never among them, nor variables the grounder trains
+    /// with its own optimiser ([`Grounder::step_own`]). The list must not change during a run:
+    /// the optimiser is built once from it and checkpoints name its entries by position.
     fn vars(&self) -> Vec<Var>;
     /// [`Grounder::vars`] named by position, `{prefix}0`, `{prefix}1`, ...: the names under
     /// which agents store them in checkpoints and optimiser state.
@@ -131,6 +136,27 @@ pub trait Grounder {
     /// Called after each update with the env step count and the value of [`Grounder::aux_loss`]
     /// (a distilling grounder decides here when to retire its teacher).
     fn after_update(&mut self, _env_step: u64, _aux_loss: Option<f64>) -> Result<()> {
+        Ok(())
+    }
+    /// Steps the grounder's own optimiser, for variables trained at their own rate outside
+    /// [`Grounder::vars`] (GIRL-Distill's student, Adam at 10⁻³), on the gradients of the
+    /// update's backward pass (which included [`Grounder::aux_loss`]). Called by the agent after
+    /// the world-model step and before [`Grounder::after_update`]. The default does nothing.
+    fn step_own(&mut self, _grads: &GradStore) -> Result<()> {
+        Ok(())
+    }
+    /// The grounder's state outside [`Grounder::vars`] as named tensors under `prefix` (its
+    /// own variables and optimiser moments, a schedule's counters), for checkpoints; names are
+    /// the same at every step of a run. The default: nothing.
+    fn state_tensors(&self, _prefix: &str) -> Result<Vec<(String, Tensor)>> {
+        Ok(Vec::new())
+    }
+    /// Restores [`Grounder::state_tensors`]; a missing or misshapen tensor is an error.
+    fn load_state_tensors(
+        &mut self,
+        _prefix: &str,
+        _tensors: &HashMap<String, Tensor>,
+    ) -> Result<()> {
         Ok(())
     }
 }

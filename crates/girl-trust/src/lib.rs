@@ -26,8 +26,8 @@ mod region;
 mod signals;
 pub mod theory;
 
-pub use config::{AdaptiveConfig, TrustRegionConfig, WarmStart};
+pub use config::{AdaptiveConfig, ControllerConfig, Rule, TrustRegionConfig, WarmStart};
 pub use error::Error;
 pub use per_task::PerTask;
-pub use region::{AdaptiveTrustRegion, FixedBeta, Phase, Region};
+pub use region::{AdaptiveTrustRegion, Anchor, FixedBeta, Phase, Region};
 pub use signals::{SignalConfig, Signals};

@@ -5,8 +5,8 @@ use candle_core::{Device, Tensor};
 use girl_traits::testing::check_trust_region;
 use girl_traits::{DiagGaussian, DriftStats, Error, Noise, TrustRegion};
 use girl_trust::{
-    AdaptiveConfig, AdaptiveTrustRegion, FixedBeta, PerTask, Phase, Region, SignalConfig,
-    TrustRegionConfig, WarmStart,
+    AdaptiveConfig, AdaptiveTrustRegion, ControllerConfig, FixedBeta, PerTask, Phase, Region, Rule,
+    SignalConfig, TrustRegionConfig, WarmStart,
 };
 use proptest::prelude::*;
 
@@ -51,8 +51,157 @@ fn config() -> impl Strategy<Value = AdaptiveConfig> {
                 tau_eig: te,
                 tau_rpl: tr,
                 warm_start: None,
+                rule: Rule::Literal,
             })
         })
+}
+
+fn controller() -> impl Strategy<Value = ControllerConfig> {
+    (0.0f64..2.0, 0.001f64..1.0, 0.0f64..3.0, 0.0f64..0.5).prop_map(|(floor, ema, gain, eta)| {
+        ControllerConfig {
+            drift_floor: floor,
+            ema,
+            gain,
+            eta_log_beta: eta,
+        }
+    })
+}
+
+/// The controller with the default parameters after a warm start over `warm` updates of
+/// constant signals (Δ = 1.5 with the floor at 1, EIG 0.03, RPL 1.5): δ0 = 0.5.
+fn warmed_controller(warm: u64) -> AdaptiveTrustRegion {
+    let cfg = AdaptiveConfig {
+        warm_start: Some(WarmStart {
+            env_steps: warm,
+            min_updates: 1,
+        }),
+        ..AdaptiveConfig::controlled()
+    };
+    let mut tr = AdaptiveTrustRegion::new(cfg).unwrap();
+    for step in 0..=warm {
+        tr.update(0, &signal(1.5, 0.03, 1.5, step)).unwrap();
+    }
+    assert_eq!(tr.phase(), Phase::Active);
+    assert!((tr.delta(0).unwrap().unwrap() - 0.5).abs() < 1e-12);
+    tr
+}
+
+fn signal(drift: f64, eig: f64, rpl: f64, env_step: u64) -> DriftStats {
+    DriftStats {
+        drift,
+        eig,
+        rpl,
+        env_step,
+    }
+}
+
+/// Injected drift: β rises while Δ sits above the floor + δ, and falls back once Δ drops,
+/// in both directions within a few hundred updates, never reaching a clip.
+#[test]
+fn controller_beta_responds_to_injected_drift() {
+    let mut tr = warmed_controller(100);
+    let b0 = tr.beta(0).unwrap();
+    let mut step = 101;
+    let mut run = |tr: &mut AdaptiveTrustRegion, drift: f64, n: usize| {
+        let mut betas = Vec::new();
+        for _ in 0..n {
+            tr.update(0, &signal(drift, 0.03, 1.5, step)).unwrap();
+            step += 1;
+            betas.push(tr.beta(0).unwrap());
+        }
+        betas
+    };
+    // Δ at floor + δ: β holds
+    let steady = run(&mut tr, 1.5, 50);
+    assert!(steady.iter().all(|&b| (b - b0).abs() < 1e-9), "{steady:?}");
+    // drift injected: Δ = 3 (excess 2 = 4δ)
+    let up = run(&mut tr, 3.0, 150);
+    assert!(up.windows(2).all(|w| w[1] > w[0]), "β rises monotonically");
+    let peak = *up.last().unwrap();
+    assert!(peak > 4.0 * b0, "β {b0} → {peak}");
+    assert!(peak < AdaptiveConfig::paper().beta_max);
+    // drift gone: Δ under the floor
+    let down = run(&mut tr, 0.8, 150);
+    assert!(
+        down.windows(2).all(|w| w[1] < w[0]),
+        "β falls monotonically"
+    );
+    assert!(
+        *down.last().unwrap() < b0,
+        "β {peak} → {}",
+        down.last().unwrap()
+    );
+    // the literal rule on the same stream only rises
+    let mut lit = AdaptiveTrustRegion::new(AdaptiveConfig {
+        warm_start: Some(WarmStart {
+            env_steps: 100,
+            min_updates: 1,
+        }),
+        ..AdaptiveConfig::paper()
+    })
+    .unwrap();
+    for step in 0..=500u64 {
+        lit.update(0, &signal(1.5, 0.03, 1.5, step)).unwrap();
+    }
+    assert!(lit.beta(0).unwrap() > 1.0 && lit.delta(0).unwrap().unwrap() < 1.5);
+}
+
+/// δ follows the signals' relative changes in both directions: EIG up widens it, RPL up
+/// narrows it, each by its τ power; back to the warm-start levels, δ returns to δ0.
+#[test]
+fn controller_delta_moves_both_ways() {
+    let mut tr = warmed_controller(100);
+    let d0 = tr.delta(0).unwrap().unwrap();
+    let mut step = 101;
+    let mut feed = |tr: &mut AdaptiveTrustRegion, eig: f64, rpl: f64| {
+        for _ in 0..2000 {
+            tr.update(0, &signal(1.5, eig, rpl, step)).unwrap();
+            step += 1;
+        }
+        tr.delta(0).unwrap().unwrap()
+    };
+    let wide = feed(&mut tr, 0.12, 1.5); // EIG ×4: δ ×4^0.5
+    assert!((wide / d0 - 2.0).abs() < 1e-3, "δ {d0} → {wide}");
+    let back = feed(&mut tr, 0.03, 1.5);
+    assert!((back / d0 - 1.0).abs() < 1e-3, "δ {wide} → {back}");
+    let narrow = feed(&mut tr, 0.03, 3.0); // RPL ×2: δ ×2^−1.5
+    assert!(
+        (narrow / d0 - 2f64.powf(-1.5)).abs() < 1e-3,
+        "δ {d0} → {narrow}"
+    );
+    // EIG of exactly 0 (identical members) stays finite
+    feed(&mut tr, 0.0, 3.0);
+    assert!(tr.validate().is_ok());
+}
+
+/// A config without `rule` (every run before the controller) reads as the literal rule.
+#[test]
+fn configs_without_a_rule_are_literal() {
+    let mut v = serde_json::to_value(AdaptiveConfig::paper()).unwrap();
+    v.as_object_mut().unwrap().remove("rule");
+    let back: AdaptiveConfig = serde_json::from_value(v).unwrap();
+    assert_eq!(back.rule, Rule::Literal);
+    let tagged: TrustRegionConfig = serde_json::from_str(
+        r#"{"kind": "adaptive", "rule": {"kind": "controller", "gain": 2.0}}"#,
+    )
+    .unwrap();
+    let TrustRegionConfig::Adaptive(c) = tagged else {
+        panic!("adaptive")
+    };
+    assert_eq!(
+        c.rule,
+        Rule::Controller(ControllerConfig {
+            gain: 2.0,
+            ..ControllerConfig::default()
+        })
+    );
+    for bad in [
+        r#"{"kind": "adaptive", "rule": {"kind": "controller", "ema": 0.0}}"#,
+        r#"{"kind": "adaptive", "rule": {"kind": "controller", "gain": -1.0}}"#,
+    ] {
+        let cfg: TrustRegionConfig = serde_json::from_str(bad).unwrap();
+        assert!(matches!(cfg.build(), Err(Error::Invalid { .. })), "{bad}");
+    }
 }
 
 proptest! {
@@ -80,6 +229,35 @@ proptest! {
         prop_assert!((b1 - expect).abs() <= 1e-12, "β {b0} → {b1}, expected {expect}");
         if s.drift > d0 && b0 < cfg.beta_max && cfg.eta_beta > 0.0 { prop_assert!(b1 > b0); }
         if s.drift < d0 && b0 > cfg.beta_min && cfg.eta_beta > 0.0 { prop_assert!(b1 < b0); }
+    }
+
+    #[test]
+    fn the_controller_stays_in_its_clip_ranges(cfg in config(), k in controller(), warm in 1u64..20, seq in prop::collection::vec(stats(), 1..200)) {
+        let cfg = AdaptiveConfig { rule: Rule::Controller(k), warm_start: Some(WarmStart { env_steps: warm, min_updates: 1 }), ..cfg };
+        let mut tr = AdaptiveTrustRegion::new(cfg.clone()).unwrap();
+        for (i, s) in seq.iter().enumerate() {
+            tr.update(0, &DriftStats { env_step: i as u64, ..*s }).unwrap();
+            let (b, d) = (tr.beta(0).unwrap(), tr.delta(0).unwrap().unwrap());
+            prop_assert!(b >= cfg.beta_min && b <= cfg.beta_max, "β = {b}");
+            prop_assert!(d >= cfg.delta_min && d <= cfg.delta_max, "δ = {d}");
+        }
+        // a saved state passes the restore check
+        let back: AdaptiveTrustRegion = serde_json::from_str(&serde_json::to_string(&tr).unwrap()).unwrap();
+        prop_assert!(back.validate().is_ok());
+        prop_assert_eq!(back, tr);
+    }
+
+    #[test]
+    fn controller_beta_steps_on_the_relative_error_above_the_floor(cfg in config(), k in controller(), s in stats()) {
+        let cfg = AdaptiveConfig { rule: Rule::Controller(k), ..cfg };
+        let mut tr = AdaptiveTrustRegion::new(cfg.clone()).unwrap();
+        let (b0, d0) = (tr.beta(0).unwrap(), tr.delta(0).unwrap().unwrap());
+        tr.update(0, &s).unwrap();
+        let excess = (s.drift - k.drift_floor).max(0.0);
+        let error = ((excess - d0) / d0).clamp(-1.0, 1.0);
+        let expect = (b0 * (k.eta_log_beta * error).exp()).clamp(cfg.beta_min, cfg.beta_max);
+        let b1 = tr.beta(0).unwrap();
+        prop_assert!((b1 - expect).abs() <= 1e-12 * expect, "β {b0} → {b1}, expected {expect}");
     }
 
     #[test]
@@ -199,6 +377,15 @@ fn per_task_regions_are_independent() {
 
 #[test]
 fn serialised_state_resumes_exactly() {
+    for cfg in [
+        TrustRegionConfig::default(),
+        TrustRegionConfig::Adaptive(AdaptiveConfig::paper()),
+    ] {
+        resumes_exactly(cfg);
+    }
+}
+
+fn resumes_exactly(cfg: TrustRegionConfig) {
     let seq: Vec<DriftStats> = (0..300)
         .map(|i| DriftStats {
             drift: (i % 7) as f64 * 0.3,
@@ -207,7 +394,7 @@ fn serialised_state_resumes_exactly() {
             env_step: 50_000 + 100 * i,
         })
         .collect();
-    let mut a = PerTask::replicate(TrustRegionConfig::default().build().unwrap(), 2).unwrap();
+    let mut a = PerTask::replicate(cfg.build().unwrap(), 2).unwrap();
     for s in &seq {
         a.update(0, s).unwrap();
         a.update(
@@ -219,7 +406,7 @@ fn serialised_state_resumes_exactly() {
         )
         .unwrap();
     }
-    let mut b = PerTask::replicate(TrustRegionConfig::default().build().unwrap(), 2).unwrap();
+    let mut b = PerTask::replicate(cfg.build().unwrap(), 2).unwrap();
     for s in &seq[..150] {
         b.update(0, s).unwrap();
         b.update(
