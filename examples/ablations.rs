@@ -47,6 +47,7 @@ fn main() -> anyhow::Result<()> {
         ],
         obs: ObsFlag::State,
         steps: 4_000,
+        paper_steps: 3_000_000,
         out: PathBuf::from("runs/ablations"),
     };
     grid.main(&defaults)?;

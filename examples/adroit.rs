@@ -28,6 +28,7 @@ fn main() -> anyhow::Result<()> {
             .collect(),
         obs: ObsFlag::State,
         steps: 20_000,
+        paper_steps: 3_000_000,
         out: PathBuf::from("runs/adroit"),
     };
     grid.main(&defaults)?;

@@ -48,6 +48,7 @@ fn main() -> anyhow::Result<()> {
             .collect(),
         obs: ObsFlag::Pixels,
         steps: 20_000,
+        paper_steps: 3_000_000,
         out: PathBuf::from("runs/dmc"),
     };
     grid.main(&defaults)?;

@@ -56,6 +56,14 @@ struct Args {
     /// Where the runs go: DIR/seed-S per seed, tables and plots in DIR.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Observe pixels and ground them with DINOv2, as the paper's MT10 run does (sec:metaworld);
+    /// needs `--dinov2-weights`. Without it the tasks are observed as states and GIRL grounds
+    /// them with the MSAE (ProprioGIRL).
+    #[arg(long, requires = "dinov2_weights")]
+    pixels: bool,
+    /// DINOv2 weights (Hugging Face layout, config.json beside) for `--pixels`.
+    #[arg(long)]
+    dinov2_weights: Option<PathBuf>,
     /// Hide the progress bars.
     #[arg(long)]
     quiet: bool,
@@ -106,7 +114,15 @@ fn main() -> Result<()> {
 
     let mut results = Vec::new();
     for seed in 0..seeds {
-        let mut cfg = RunConfig::new(env, EnvOptions::default(), a.preset, size, seed, None)
+        let opts = EnvOptions {
+            obs: if a.pixels {
+                girl_envs::ObsMode::Pixels
+            } else {
+                girl_envs::ObsMode::State
+            },
+            ..EnvOptions::default()
+        };
+        let mut cfg = RunConfig::new(env, opts, a.preset, size, seed, a.dinov2_weights.clone())
             .map_err(|e| explain(e, &a.suite))?;
         cfg.steps = steps;
         cfg.eval_every = (steps / 10).max(1);

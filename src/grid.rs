@@ -669,6 +669,9 @@ pub struct GridDefaults {
     pub obs: ObsFlag,
     /// Env steps per run at the small size.
     pub steps: u64,
+    /// Env steps per run with `--paper` (the paper's budget for the suite: 3·10⁶ for DMC and
+    /// Adroit).
+    pub paper_steps: u64,
     /// Output directory.
     pub out: PathBuf,
 }
@@ -685,10 +688,11 @@ pub struct GridArgs {
     /// Seeds 0..N (default 2; 10 with --paper).
     #[arg(long)]
     pub seeds: Option<u64>,
-    /// The paper's scale: paper sizes, 10⁶ env steps per run, 10 seeds.
+    /// The paper's scale: paper sizes, the paper's env steps per run (3·10⁶ for DMC and
+    /// Adroit), 10 seeds, 5·10⁴ bootstrap resamples.
     #[arg(long)]
     pub paper: bool,
-    /// Env steps per run (default: the example's; 10⁶ with --paper).
+    /// Env steps per run (default: the example's; the paper's budget with --paper).
     #[arg(long)]
     pub steps: Option<u64>,
     /// Random-action steps before learning (default: the size's).
@@ -719,9 +723,10 @@ pub struct GridArgs {
     /// Only (re)write the report from the finished runs.
     #[arg(long)]
     pub report_only: bool,
-    /// Bootstrap resamples of the report's intervals.
-    #[arg(long, default_value_t = 10_000)]
-    pub bootstrap_reps: usize,
+    /// Bootstrap resamples of the report's intervals (default 10⁴; the paper's 5·10⁴ with
+    /// --paper).
+    #[arg(long)]
+    pub bootstrap_reps: Option<usize>,
     /// The grid's directory (default: the example's).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -769,7 +774,7 @@ impl GridArgs {
             size: if paper { Size::Paper } else { Size::Small },
             steps: self
                 .steps
-                .unwrap_or(if paper { 1_000_000 } else { d.steps }),
+                .unwrap_or(if paper { d.paper_steps } else { d.steps }),
             prefill: self.prefill,
             env_options: EnvOptions {
                 obs: self.obs.unwrap_or(d.obs).into(),
@@ -822,7 +827,9 @@ impl GridArgs {
             spec.save_or_check(&out)?;
         }
         let bootstrap = Bootstrap {
-            reps: self.bootstrap_reps,
+            reps: self
+                .bootstrap_reps
+                .unwrap_or(if self.paper { 50_000 } else { 10_000 }),
             seed: 0,
             ..Bootstrap::default()
         };
@@ -897,6 +904,7 @@ mod tests {
             tasks: vec!["native/reach".into()],
             obs: ObsFlag::State,
             steps: 100,
+            paper_steps: 3_000_000,
             out: PathBuf::from("x"),
         };
         let a = GridArgs::parse_from(["x", "--shard", "1/3"]);
@@ -916,6 +924,8 @@ mod tests {
         assert!(GridArgs::parse_from(["x", "--methods", "girl,girl"])
             .spec(&d)
             .is_err());
+        let paper = GridArgs::parse_from(["x", "--paper"]).spec(&d).unwrap();
+        assert_eq!((paper.steps, paper.seeds.len()), (3_000_000, 10));
         assert!(GridArgs::parse_from(["x", "--eval-episodes", "0"])
             .spec(&d)
             .is_err());
