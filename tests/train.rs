@@ -97,30 +97,29 @@ fn msae_pretrains_on_the_prefill_before_the_first_update() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-#[test]
-fn frozen_backbone_features_are_cached_once_per_step() {
+/// A short pixel run grounded by the tiny DINOv2 fixture: 300 random steps, batch 4 × 8, no
+/// evaluation during training, no checkpoint before the end.
+fn tiny_pixels(env: &str, preset: Preset, opts: EnvOptions, seed: u64) -> RunConfig {
     let fixture = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("crates/girl-grounding/tests/fixtures/dinov2_tiny/model.safetensors");
-    let opts = EnvOptions {
-        obs: ObsMode::Pixels,
-        ..EnvOptions::default()
-    };
-    let mut cfg = RunConfig::new(
-        "native/reacher",
-        opts,
-        Preset::Girl,
-        Size::Small,
-        3,
-        Some(fixture),
-    )
-    .unwrap();
-    cfg.steps = 330;
+    let mut cfg = RunConfig::new(env, opts, preset, Size::Small, seed, Some(fixture)).unwrap();
     cfg.prefill = 300;
     cfg.batch = 4;
     cfg.seq = 8;
     cfg.eval_every = 0;
     cfg.eval_episodes = 1;
     cfg.checkpoint_every = 1_000_000;
+    cfg
+}
+
+#[test]
+fn frozen_backbone_features_are_cached_once_per_step() {
+    let opts = EnvOptions {
+        obs: ObsMode::Pixels,
+        ..EnvOptions::default()
+    };
+    let mut cfg = tiny_pixels("native/reacher", Preset::Girl, opts, 3);
+    cfg.steps = 330;
     cfg.dfm_horizon = 10;
     let dir = tmp("features");
     let mut t = Trainer::open(&dir, cfg).unwrap().quiet();
@@ -414,9 +413,6 @@ const LEARN_SEED_GAIN: f64 = 1.3;
 /// schedule included, as an uninterrupted one.
 #[test]
 fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
-    use girl::presets::Size;
-    let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("crates/girl-grounding/tests/fixtures/dinov2_tiny/model.safetensors");
     let cfg = |steps: u64| {
         let opts = EnvOptions {
             obs: ObsMode::Pixels,
@@ -426,23 +422,9 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
             max_episode_steps: Some(50),
             ..EnvOptions::default()
         };
-        let mut cfg = RunConfig::new(
-            "native/reach",
-            opts,
-            Preset::Distill,
-            Size::Small,
-            5,
-            Some(weights.clone()),
-        )
-        .unwrap();
+        let mut cfg = tiny_pixels("native/reach", Preset::Distill, opts, 5);
         cfg.steps = steps;
-        cfg.prefill = 300;
-        cfg.batch = 4;
-        cfg.seq = 8;
         cfg.env_steps_per_update = 2;
-        cfg.eval_every = 0;
-        cfg.eval_episodes = 1;
-        cfg.checkpoint_every = 1_000_000;
         cfg.log_every = 1;
         cfg.dfm_horizon = 5;
         cfg.with_overrides(&[
