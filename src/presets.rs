@@ -311,3 +311,53 @@ fn set_d_g(g: &mut GrounderConfig, d: usize) {
         GrounderConfig::Constant(c) => c.d_g = d,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state_env() -> EnvSpec {
+        EnvSpec {
+            state_dim: Some(4),
+            pixels: None,
+            action_dim: 2,
+            tasks: 1,
+        }
+    }
+
+    /// GIRL and its ablations use the controller with the world model's free nats as floor;
+    /// GIRL-Literal the paper's rule and δ range; a floor that differs from the free nats is
+    /// rejected with a typed error that names both.
+    #[test]
+    fn trust_rules_of_the_presets() {
+        for size in [Size::Small, Size::Paper] {
+            let girl = Preset::Girl.config(size, &state_env(), None).unwrap();
+            let TrustRegionConfig::Adaptive(a) = &girl.trust else {
+                panic!("GIRL's region is adaptive")
+            };
+            assert_eq!(
+                a.rule,
+                Rule::Controller(ControllerConfig {
+                    drift_floor: girl.rssm.loss.free_nats,
+                    ..ControllerConfig::default()
+                })
+            );
+            let lit = Preset::GirlLiteral
+                .config(size, &state_env(), None)
+                .unwrap();
+            let TrustRegionConfig::Adaptive(l) = &lit.trust else {
+                panic!("GIRL-Literal's region is adaptive")
+            };
+            assert_eq!(l.rule, Rule::Literal);
+            assert_eq!(l.delta_max, AdaptiveConfig::paper().delta_max);
+            assert_eq!(l.warm_start, a.warm_start);
+            let mut bad = girl.clone();
+            bad.rssm.loss.free_nats = 0.5;
+            let err = bad.validate().unwrap_err().to_string();
+            assert!(
+                err.contains("drift_floor") && err.contains("free_nats"),
+                "{err}"
+            );
+        }
+    }
+}

@@ -510,3 +510,19 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
 /// paper's 10⁻³ would need some ten times more updates) the loss falls from about 3.2 to 0.05
 /// in some 55 updates and retires the teacher near env step 470.
 const DISTILL_TAU: f64 = 0.05;
+
+/// The trust rule is one `--set` away: the paper's literal form in the GIRL preset, and a
+/// controller floor that disagrees with the free nats refused before anything runs.
+#[test]
+fn trust_rule_overrides() {
+    let cfg = tiny("native/reach", Preset::Girl, 500);
+    let lit = cfg
+        .clone()
+        .with_overrides(&[r#"agent.trust.rule={"kind":"literal"}"#.into()])
+        .unwrap();
+    let json = serde_json::to_value(&lit.agent.trust).unwrap();
+    assert_eq!(json["rule"]["kind"], "literal");
+    assert!(cfg
+        .with_overrides(&["agent.rssm.loss.free_nats=0.0".into()])
+        .is_err());
+}
