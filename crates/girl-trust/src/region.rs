@@ -93,7 +93,7 @@ fn ln_signal(x: f64) -> f64 {
 /// ```
 /// With a warm start, the first updates only average `E[Δ]` and then set δ0 to that mean
 /// (clipped into its range). [`Rule::Controller`] replaces both lines (see
-/// [`ControllerConfig`]); its δ0 is the mean drift above the free-nats floor.
+/// [`ControllerConfig`](crate::ControllerConfig)); its δ0 is the mean drift above the free-nats floor.
 ///
 /// ```
 /// use girl_traits::{DriftStats, TrustRegion};

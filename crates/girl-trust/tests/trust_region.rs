@@ -521,3 +521,25 @@ fn signals_group_by_task() {
     assert!(sig.stats_per_task(&[0, 1, 0], 3, 7).is_err());
     assert!(sig.stats_per_task(&[0, 1, 0, 5], 3, 7).is_err());
 }
+
+/// A region saved before the controller existed (no `rule`, no log sums while warming up, no
+/// anchor) loads as the literal rule in the same state and continues as before.
+#[test]
+fn regions_saved_before_the_controller_load() {
+    let mut tr = AdaptiveTrustRegion::new(AdaptiveConfig::paper()).unwrap();
+    tr.update(0, &signal(2.0, 0.03, 1.9, 100)).unwrap();
+    let mut v = serde_json::to_value(&tr).unwrap();
+    let o = v.as_object_mut().unwrap();
+    o.remove("anchor");
+    o["config"].as_object_mut().unwrap().remove("rule");
+    let phase = o["phase"].as_object_mut().unwrap();
+    phase.remove("log_eig_sum");
+    phase.remove("log_rpl_sum");
+    let old: AdaptiveTrustRegion = serde_json::from_value(v).unwrap();
+    assert_eq!(old.config().rule, Rule::Literal);
+    assert_eq!(
+        (old.beta(0).unwrap(), old.delta(0).unwrap()),
+        (tr.beta(0).unwrap(), tr.delta(0).unwrap())
+    );
+    assert!(old.validate().is_ok());
+}
