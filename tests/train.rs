@@ -27,6 +27,18 @@ fn tiny(env: &str, preset: Preset, steps: u64) -> RunConfig {
     cfg
 }
 
+/// Two runs' weights ([`Trainer::weights`]) agree name for name and bit for bit.
+fn assert_same_weights(want: &[(String, Vec<f32>)], got: &[(String, Vec<f32>)]) {
+    assert_eq!(want.len(), got.len());
+    for ((kw, w), (kg, g)) in want.iter().zip(got) {
+        assert_eq!(kw, kg);
+        assert!(
+            w.iter().zip(g).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "{kw} differs after resume"
+        );
+    }
+}
+
 #[test]
 fn resume_continues_exactly() {
     let (a, b) = (tmp("resume-a"), tmp("resume-b"));
@@ -47,14 +59,7 @@ fn resume_continues_exactly() {
         .quiet();
     t.run().unwrap();
     let got = t.weights().unwrap();
-    assert_eq!(want.len(), got.len());
-    for ((kw, w), (kg, g)) in want.iter().zip(&got) {
-        assert_eq!(kw, kg);
-        assert!(
-            w.iter().zip(g).all(|(x, y)| x.to_bits() == y.to_bits()),
-            "{kw} differs after resume"
-        );
-    }
+    assert_same_weights(&want, &got);
     // a different run in the same directory is refused
     assert!(Trainer::open(&a, tiny("native/reach", Preset::Girl, 500)).is_err());
     let _ = std::fs::remove_dir_all(&a);
@@ -494,14 +499,7 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
     }
     let t = Trainer::open(&b, cfg(700)).unwrap().quiet();
     let got = t.weights().unwrap();
-    assert_eq!(want.len(), got.len());
-    for ((kw, w), (kg, g)) in want.iter().zip(&got) {
-        assert_eq!(kw, kg);
-        assert!(
-            w.iter().zip(g).all(|(x, y)| x.to_bits() == y.to_bits()),
-            "{kw} differs after resume"
-        );
-    }
+    assert_same_weights(&want, &got);
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }

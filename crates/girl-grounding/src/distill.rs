@@ -22,8 +22,8 @@
 use std::collections::HashMap;
 
 use candle_core::backprop::GradStore;
-use candle_core::{DType, Device, Tensor, Var};
-use girl_traits::nn::{restore_tensor, Adam, AdamParams};
+use candle_core::{Device, Tensor, Var};
+use girl_traits::nn::{restore_f64s, restore_tensor, Adam, AdamParams};
 use girl_traits::{Grounder, GrounderInput, ObsBatch};
 use serde::{Deserialize, Serialize};
 
@@ -382,15 +382,7 @@ impl Grounder for Distilling {
         }
         self.opt
             .load_state(&format!("{prefix}student_opt."), tensors)?;
-        let key = format!("{prefix}distill_schedule");
-        let s = tensors
-            .get(&key)
-            .ok_or_else(|| {
-                girl_traits::Error::invalid("checkpoint", format!("tensor `{key}` is missing"))
-            })?
-            .to_dtype(DType::F64)?
-            .flatten_all()?
-            .to_vec1::<f64>()?;
+        let s = restore_f64s(tensors, &format!("{prefix}distill_schedule"))?;
         let [active, below, retired] = s[..] else {
             return Err(girl_traits::Error::shape("distill schedule", 3, s.len()));
         };

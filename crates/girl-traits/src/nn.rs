@@ -84,6 +84,15 @@ pub fn restore_tensor(tensors: &HashMap<String, Tensor>, key: &str, like: &Var) 
     Ok(t.to_dtype(like.dtype())?.to_device(like.device())?)
 }
 
+/// The tensor `key` of a loaded state as f64 values (counters and flags saved as a small
+/// tensor); a missing tensor is an error that names it.
+pub fn restore_f64s(tensors: &HashMap<String, Tensor>, key: &str) -> Result<Vec<f64>> {
+    let t = tensors
+        .get(key)
+        .ok_or_else(|| Error::invalid("saved state", format!("tensor `{key}` is missing")))?;
+    Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?)
+}
+
 /// Adam's hyper-parameters (PyTorch's defaults except the learning rate).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -257,11 +266,7 @@ impl Adam {
             m.push(get(format!("{prefix}m.{name}"), var)?);
             v.push(get(format!("{prefix}v.{name}"), var)?);
         }
-        let key = format!("{prefix}step");
-        let step = tensors.get(&key).ok_or_else(|| {
-            Error::invalid("optimiser state", format!("tensor `{key}` is missing"))
-        })?;
-        let step = step.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
+        let step = restore_f64s(tensors, &format!("{prefix}step"))?;
         let step = *step
             .first()
             .ok_or_else(|| Error::invalid("optimiser state", "empty step tensor"))?;
