@@ -1,7 +1,7 @@
 //! With the `gymnasium` feature: the rpath to the Python interpreter's LIBDIR for the `girl`
 //! binary and examples, as girl-envs' build script sets it for its own targets.
 
-include!("crates/girl-envs/python_rpath.rs");
+include!("girl-envs/python_rpath.rs");
 
 fn main() {
     let manifest =

@@ -90,7 +90,7 @@ fn time_variant(a: &Args, preset: Preset, sets: &[&str]) -> Result<Timing> {
     let weights = a.dinov2_weights.clone().or_else(|| {
         Some(
             PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-                .join("crates/girl-grounding/tests/fixtures/dinov2_tiny/model.safetensors"),
+                .join("girl-grounding/tests/fixtures/dinov2_tiny/model.safetensors"),
         )
     });
     let mut cfg = RunConfig::new(&a.env, opts, preset, a.size, 0, weights)?;

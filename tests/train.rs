@@ -106,7 +106,7 @@ fn msae_pretrains_on_the_prefill_before_the_first_update() {
 /// evaluation during training, no checkpoint before the end.
 fn tiny_pixels(env: &str, preset: Preset, opts: EnvOptions, seed: u64) -> RunConfig {
     let fixture = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("crates/girl-grounding/tests/fixtures/dinov2_tiny/model.safetensors");
+        .join("girl-grounding/tests/fixtures/dinov2_tiny/model.safetensors");
     let mut cfg = RunConfig::new(env, opts, preset, Size::Small, seed, Some(fixture)).unwrap();
     cfg.prefill = 300;
     cfg.batch = 4;

@@ -96,7 +96,7 @@ fn torch_python() -> Option<PathBuf> {
     if let Ok(p) = std::env::var("GIRL_TORCH_PYTHON") {
         return Some(PathBuf::from(p));
     }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     [
         root.join(".venv-torch/bin/python"),
         PathBuf::from("/work/main/.venv-torch/bin/python"),

@@ -101,7 +101,7 @@ fn torch_python() -> Option<PathBuf> {
     if let Ok(p) = std::env::var("GIRL_TORCH_PYTHON") {
         return Some(PathBuf::from(p));
     }
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     [".venv-torch/bin/python", ".venv-rssm/bin/python"]
         .iter()
         .map(|p| root.join(p))

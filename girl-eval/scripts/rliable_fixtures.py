@@ -5,8 +5,8 @@ Pinned versions (requirements.txt beside this file): rliable 1.2.0, numpy 2.4.6,
 scipy 1.17.1, arch 7.2.0, pandas 2.3.3 (arch 7.2 does not import with
 pandas 3), Python 3.11.
 
-    python crates/girl-eval/scripts/rliable_fixtures.py fixtures [--out crates/girl-eval/tests/fixtures]
-    python crates/girl-eval/scripts/rliable_fixtures.py bench --input SCORES.json --reps 50000
+    python girl-eval/scripts/rliable_fixtures.py fixtures [--out girl-eval/tests/fixtures]
+    python girl-eval/scripts/rliable_fixtures.py bench --input SCORES.json --reps 50000
 
 `fixtures` writes one JSON file per generated score set (small, large, ties, unequal runs)
 with rliable's point estimates, percentile and BCa intervals (with the bootstrap size, the

@@ -38,7 +38,7 @@ fn data() -> ScoreSet {
 fn python() -> Option<PathBuf> {
     let candidates: Vec<PathBuf> = match std::env::var_os("GIRL_EVAL_PYTHON") {
         Some(p) => vec![p.into()],
-        None => vec![PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python")],
+        None => vec![PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python")],
     };
     candidates.into_iter().find(|p| {
         Command::new(p)
@@ -78,7 +78,7 @@ fn main() {
     let Some(py) = python() else {
         println!(
             "rliable: not run — no Python with rliable found (set GIRL_EVAL_PYTHON, or make .venv with \
-             crates/girl-eval/scripts/requirements.txt)"
+             girl-eval/scripts/requirements.txt)"
         );
         return;
     };

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The girl-rssm world model in PyTorch, for the speed comparison of `cargo bench -p girl-rssm`.
 
-Same sizes, batch, losses and optimiser as the Rust model (crates/girl-rssm/src): a Dreamer GRU
+Same sizes, batch, losses and optimiser as the Rust model (girl-rssm/src): a Dreamer GRU
 cell with gates in one matmul over [z, a, h]; posterior q(z | h, o) whose embedding half runs over
 all B*T positions at once; K=5 gated prior heads as stacked weights and batched matmuls
 (mu_k = mu0_k(h) + W_g,k sigmoid(W_c,k c + b_c,k)); CNN encoder 32/64/128 (4x4, stride 2, pad 1)

@@ -8,5 +8,5 @@ include!("python_rpath.rs");
 fn main() {
     let manifest =
         std::path::PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap_or_default());
-    set_python_rpath(manifest.join("../../.venv/bin/python"));
+    set_python_rpath(manifest.join("../.venv/bin/python"));
 }

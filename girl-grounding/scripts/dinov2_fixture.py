@@ -6,9 +6,9 @@ layout (model.safetensors + config.json), writes two PNG inputs whose sides are 
 the bicubic position-embedding interpolation is exercised, non-square and upsampling), and the
 reference CLS embeddings (`pooler_output`) for each model and image.
 
-    /work/main/.venv-torch/bin/python crates/girl-grounding/scripts/dinov2_fixture.py
+    /work/main/.venv-torch/bin/python girl-grounding/scripts/dinov2_fixture.py
 
-Pins: scripts/requirements.txt. Output: crates/girl-grounding/tests/fixtures/ (~0.4 MB).
+Pins: scripts/requirements.txt. Output: girl-grounding/tests/fixtures/ (~0.4 MB).
 """
 
 import json
