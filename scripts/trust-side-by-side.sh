@@ -13,8 +13,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-runs/trust-side-by-side}
 export VIRTUAL_ENV=${VIRTUAL_ENV:-$PWD/.venv} MUJOCO_GL=${MUJOCO_GL:-egl} CANDLE_NUM_THREADS=1
-cargo build -q --features gymnasium --example ablations
-BIN=target/debug/examples/ablations
+cargo build -q --release --features gymnasium --example ablations
+BIN=target/release/examples/ablations
 ARGS=(--methods girl,girl-literal,fixed-beta,dreamer
       --tasks native/reach,native/reacher,dmc/cheetah-run
       --seeds 3 --steps 4000 --prefill 500 --eval-episodes 5
