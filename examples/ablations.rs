@@ -20,7 +20,7 @@ use girl::grid::{GridArgs, GridDefaults, ObsFlag};
 use girl::presets::Preset;
 
 fn main() -> anyhow::Result<()> {
-    girl_traits::runtime::configure()?;
+    girl_nn::runtime::configure()?;
     let grid = GridArgs::parse_with_about(
         "The ablation grid: presets × tasks × seeds → SCORES.json, tables, DFM figure",
     );

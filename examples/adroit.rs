@@ -16,7 +16,7 @@ use girl::grid::{GridArgs, GridDefaults, ObsFlag};
 use girl::presets::Preset;
 
 fn main() -> anyhow::Result<()> {
-    girl_traits::runtime::configure()?;
+    girl_nn::runtime::configure()?;
     let grid =
         GridArgs::parse_with_about("Adroit door, hammer, pen with ProprioGIRL (MSAE grounding)");
     GridArgs::require_bridge("adroit", "Adroit", "");

@@ -41,7 +41,7 @@ impl Grounder for RandomProjection {
 }
 
 fn main() -> Result<()> {
-    girl_traits::runtime::configure()?;
+    girl_nn::runtime::configure()?;
     let dev = Device::Cpu;
     let mut env = girl_envs::make("native/reach", &girl_envs::EnvOptions::default())?;
     let state_dim = env

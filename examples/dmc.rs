@@ -15,7 +15,7 @@ use girl::grid::{GridArgs, GridDefaults, ObsFlag};
 use girl::presets::Preset;
 
 fn main() -> anyhow::Result<()> {
-    girl_traits::runtime::configure()?;
+    girl_nn::runtime::configure()?;
     let grid = GridArgs::parse_with_about(
         "DMC from pixels: five diagnostic tasks and three distractor variants",
     );

@@ -16,7 +16,7 @@ use girl_trust::{PerTask, TrustRegionConfig};
 use rand::SeedableRng;
 
 fn main() -> Result<()> {
-    girl_traits::runtime::configure()?;
+    girl_nn::runtime::configure()?;
     let args: Vec<String> = std::env::args().skip(1).collect();
     let env_id = args.first().map_or("native/reach", String::as_str);
     let steps: u64 = args.get(1).map(|s| s.parse()).transpose()?.unwrap_or(3000);

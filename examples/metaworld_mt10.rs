@@ -84,7 +84,7 @@ struct SeedResult {
 }
 
 fn main() -> Result<()> {
-    girl_traits::runtime::configure()?;
+    girl_nn::runtime::configure()?;
     let a = Args::parse();
     let (env, tasks) = match a.suite.as_str() {
         "mt10" => {

@@ -32,7 +32,7 @@ use clap::{Parser, ValueEnum};
 use girl_envs::EnvOptions;
 use girl_grounding::nn::Linear;
 use girl_grounding::{ConstantConfig, GrounderConfig, MsaeConfig, PretrainConfig, WindowDataset};
-use girl_traits::nn::{clip_grad_norm, Adam, AdamParams};
+use girl_nn::{clip_grad_norm, Adam, AdamParams};
 use girl_traits::{BoxSpace, Env, Grounder, GrounderInput, Noise, ObsBatch, Observation};
 use rand::Rng;
 
@@ -127,7 +127,7 @@ enum GrounderKind {
 // ---------------------------------------------------------------------------------------------
 
 fn main() -> Result<()> {
-    girl_traits::runtime::configure()?;
+    girl_nn::runtime::configure()?;
     let args = Args::parse();
     // The tensors here are tiny: candle's thread pool costs more than it gains (on two cores,
     // one thread runs this twice as fast as two). Set RAYON_NUM_THREADS to override; the

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The tests whose results depend on the CPU kernel variant, once per variant this CPU has
-# (GIRL_CPU_KERNEL, docs/girl-traits.md):
+# (GIRL_CPU_KERNEL, docs/girl-nn.md):
 # - parity: the fused ops against their candle-op references and the golden outputs (every
 #   crate's unit tests, girl-rssm's and girl-grounding's integration tests);
 # - learning: the short form of the learning test (tests/train.rs).

@@ -7,12 +7,12 @@
 # Every part runs even when an earlier one fails (cargo's --no-fail-fast, and each part after
 # the other); the failures are listed at the end and the exit status is non-zero if any.
 # GIRL_CPU_KERNEL=scalar|avx2|avx512 forces the fused CPU ops' kernel variant for the whole run
-# (docs/girl-traits.md); scripts/test-kernels.sh runs the variant-sensitive tests once per
+# (docs/girl-nn.md); scripts/test-kernels.sh runs the variant-sensitive tests once per
 # variant this CPU has.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 # Tests run on parallel threads; candle's spinning elementwise pool would make them wait on each
-# other (girl_traits::runtime, docs/girl-traits.md). Results do not depend on it.
+# other (girl_nn::runtime, docs/girl-nn.md). Results do not depend on it.
 export CANDLE_NUM_THREADS="${CANDLE_NUM_THREADS:-1}"
 started=$SECONDS
 failed=()

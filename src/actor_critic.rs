@@ -12,7 +12,7 @@ use std::collections::HashMap;
 
 use candle_core::{DType, Device, Tensor, Var, D};
 use candle_nn::{Init, VarBuilder, VarMap};
-use girl_traits::nn::{clip_grad_norm, restore_tensor, Adam, AdamParams};
+use girl_nn::{clip_grad_norm, restore_tensor, Adam, AdamParams};
 use girl_traits::{ensure_finite, Error as TraitsError, Metrics, Noise};
 use serde::{Deserialize, Serialize};
 

@@ -5,8 +5,8 @@ use std::cell::RefCell;
 use std::collections::HashMap;
 
 use candle_core::{DType, Device, Tensor, Var};
+use girl_nn::{clip_grad_norm, restore_tensor, Adam, AdamParams};
 use girl_rssm::{LatentState, Rssm};
-use girl_traits::nn::{clip_grad_norm, restore_tensor, Adam, AdamParams};
 use girl_traits::{
     eig, ensure_finite, EigEstimator, Error as TraitsError, Grounder, Metrics, Noise, Observation,
     TrustRegion,

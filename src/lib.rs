@@ -4,7 +4,7 @@
 //! with a world model, a grounder and a trust region ([`agent`]), the replay buffer
 //! ([`replay`]), the state normaliser ([`normalise`]), presets ([`presets`]), the trainer with
 //! checkpoints and exact resume ([`trainer`]) and atomic file writes ([`fsio`]). The parts are
-//! re-exported: [`traits`] (girl-traits) and [`trust`] (girl-trust).
+//! re-exported: [`traits`] (girl-traits), [`nn`] (girl-nn) and [`trust`] (girl-trust).
 
 pub mod actor_critic;
 pub mod agent;
@@ -20,5 +20,11 @@ pub mod returns;
 pub mod trainer;
 
 pub use error::{Error, Result};
+pub use girl_nn as nn;
 pub use girl_traits as traits;
 pub use girl_trust as trust;
+
+/// The README's code sample, compiled and run as a doctest.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;

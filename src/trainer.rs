@@ -289,7 +289,7 @@ impl Trainer {
     pub fn open(dir: &Path, cfg: RunConfig) -> Result<Self> {
         cfg.validate()?;
         // a GIRL_CPU_KERNEL this CPU cannot honour stops the run before anything is written
-        girl_traits::simd::kernel_choice()?;
+        girl_nn::simd::kernel_choice()?;
         let cpath = dir.join("config.json");
         let mut cfg = cfg;
         let resuming = cpath.exists();

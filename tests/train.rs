@@ -299,7 +299,7 @@ fn learning_curves(test: &str, seeds: &[u64], steps: u64) -> Vec<Curve> {
             .collect()
     });
     curves.sort_by_key(|c| c.seed);
-    let kernel = girl::traits::simd::kernel_choice().unwrap();
+    let kernel = girl::nn::simd::kernel_choice().unwrap();
     let record = serde_json::json!({
         "test": test,
         "kernel": kernel.name(),

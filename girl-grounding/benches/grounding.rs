@@ -106,7 +106,7 @@ fn torch_python() -> Option<PathBuf> {
 }
 
 fn main() -> anyhow::Result<()> {
-    girl_traits::runtime::configure()?;
+    girl_nn::runtime::configure()?;
     let batch = env_usize("GIRL_BENCH_BATCH", 50);
     let reps = env_usize("GIRL_BENCH_REPS", 3);
     let dev = Device::Cpu;

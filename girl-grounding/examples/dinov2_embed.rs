@@ -14,7 +14,7 @@ use candle_core::Device;
 use girl_grounding::{io, Dinov2Backbone, Dinov2Config, Preprocess};
 
 fn main() -> Result<()> {
-    girl_traits::runtime::configure()?;
+    girl_nn::runtime::configure()?;
     let mut weights = None;
     let mut config = None;
     let mut image = None;

@@ -32,7 +32,7 @@ pub(crate) struct LayerRef<'a> {
 /// Runs `f` on the `f32` values of a CPU tensor (made contiguous first when it is not).
 fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
     let t = t.contiguous()?;
-    let values = girl_traits::simd::cpu_slice(&t).ok_or_else(|| {
+    let values = girl_nn::simd::cpu_slice(&t).ok_or_else(|| {
         GroundingError::invalid(
             "DINOv2 CPU path",
             "a weight is not an f32 tensor on the CPU",
@@ -41,23 +41,8 @@ fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
     Ok(f(values.as_slice()))
 }
 
-/// The matrix views of the GEMMs (`girl_traits::simd::MatRef`).
-use girl_traits::simd::MatRef as View;
-
-/// `dst [m, n] (row stride dst_rs) = [dst +] scale · lhs · rhs` (`girl_traits::simd::gemm`).
-fn gemm(
-    dst: &mut [f32],
-    dst_rs: usize,
-    lhs: View<'_>,
-    rhs: View<'_>,
-    accumulate: bool,
-    scale: f32,
-    parallel: bool,
-) -> Result<()> {
-    Ok(girl_traits::simd::gemm(
-        dst, dst_rs, lhs, rhs, accumulate, scale, parallel,
-    )?)
-}
+/// The matrix views of the GEMMs.
+use girl_nn::{gemm, Dst, MatRef as View, Mode, Threads};
 
 /// `out [m, n] = x [m, k] · w [k, n]` (the bias is added by the pass that follows).
 fn matmul(x: &[f32], m: usize, k: usize, w: &Tensor, out: &mut [f32]) -> Result<()> {
@@ -76,7 +61,8 @@ fn product(
     let n = w.dims().last().copied().unwrap_or(0);
     with_f32(w, |w| {
         let (lhs, rhs) = (View::dense(&x[..m * k], m, k), View::dense(w, k, n));
-        gemm(out, n, lhs, rhs, accumulate, 1.0, true)
+        let mode = if accumulate { Mode::Add } else { Mode::Set };
+        Ok(gemm(&mut *out, lhs, rhs, mode, Threads::Pool)?)
     })?
 }
 
@@ -118,7 +104,7 @@ fn layer_norm(
     })?
 }
 
-girl_traits::simd_fn! {
+girl_nn::simd_fn! {
     /// One row of [`layer_norm`].
     fn layer_norm_row(o: &mut [f32], r: &[f32], g: &[f32], b: &[f32], eps: f32) {
         let d = r.len();
@@ -161,7 +147,7 @@ fn gelu_bias(x: &mut [f32], b: &Tensor) -> Result<()> {
     })
 }
 
-girl_traits::simd_fn! {
+girl_nn::simd_fn! {
     /// One row of [`gelu_bias`].
     fn gelu_bias_row(row: &mut [f32], b: &[f32]) {
         for (v, bj) in row.iter_mut().zip(b) {
@@ -183,7 +169,7 @@ fn residual(x: &mut [f32], a: &[f32], b: &Tensor, ls: &Tensor) -> Result<()> {
     })?
 }
 
-girl_traits::simd_fn! {
+girl_nn::simd_fn! {
     /// One row of [`residual`].
     fn residual_row(xr: &mut [f32], ar: &[f32], b: &[f32], ls: &[f32]) {
         let d = xr.len();
@@ -194,13 +180,13 @@ girl_traits::simd_fn! {
     }
 }
 
-girl_traits::simd_fn! {
+girl_nn::simd_fn! {
     /// Softmax of each row of `s [rows, t]` in place (the polynomial `exp` of
     /// `girl_traits::simd`, relative error below 2·10⁻⁷).
     fn softmax_rows(s: &mut [f32], t: usize) {
         for row in s.chunks_exact_mut(t) {
             let max = row.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-            row.iter_mut().for_each(|v| *v = girl_traits::simd::exp(*v - max));
+            row.iter_mut().for_each(|v| *v = girl_nn::simd::exp(*v - max));
             let inv = 1.0 / sum(row.iter().copied());
             row.iter_mut().for_each(|v| *v *= inv);
         }
@@ -231,16 +217,15 @@ fn attention(
                     View::strided(&qkv[base + off + h * dh..], rows, dh, 3 * d)
                 };
                 let (q, k, v) = (view(0, q_rows), view(d, t), view(2 * d, t));
-                gemm(&mut s, t, q, k.t(), false, scale, false)?;
+                gemm(&mut s, q, k.t(), Mode::Scaled(scale), Threads::Caller)?;
                 softmax_rows(&mut s, t);
+                let dst = Dst::strided(&mut o[h * dh..], d);
                 gemm(
-                    &mut o[h * dh..],
-                    d,
+                    dst,
                     View::dense(&s, q_rows, t),
                     v,
-                    false,
-                    1.0,
-                    false,
+                    Mode::Set,
+                    Threads::Caller,
                 )?;
             }
             Ok(())

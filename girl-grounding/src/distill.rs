@@ -23,7 +23,7 @@ use std::collections::HashMap;
 
 use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor, Var};
-use girl_traits::nn::{restore_f64s, restore_tensor, Adam, AdamParams};
+use girl_nn::{restore_f64s, restore_tensor, Adam, AdamParams};
 use girl_traits::{Grounder, GrounderInput, ObsBatch};
 use serde::{Deserialize, Serialize};
 

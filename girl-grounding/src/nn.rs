@@ -47,7 +47,7 @@ impl Linear {
 }
 
 /// A LayerNorm with trainable affine parameters that back-propagates
-/// ([`girl_traits::nn::layer_norm`]).
+/// ([`girl_nn::layer_norm`]).
 #[derive(Clone, Debug)]
 pub struct LayerNorm {
     /// `[d]`, initialised to 1.
@@ -70,7 +70,7 @@ impl LayerNorm {
 
     /// Normalises the last dimension.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(girl_traits::nn::layer_norm(
+        Ok(girl_nn::layer_norm(
             x,
             self.weight.as_tensor(),
             self.bias.as_tensor(),

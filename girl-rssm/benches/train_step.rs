@@ -143,7 +143,7 @@ fn torch_ms(python: &PathBuf, obs: &str, steps: usize) -> Option<(f64, String)> 
 }
 
 fn main() {
-    if let Err(e) = girl_traits::runtime::configure() {
+    if let Err(e) = girl_nn::runtime::configure() {
         eprintln!("{e}");
         std::process::exit(2);
     }
@@ -227,14 +227,14 @@ fn main() {
             .enumerate()
             .map(|(i, v)| (i.to_string(), v.clone()))
             .collect();
-        let mut adam = girl_traits::nn::Adam::new(named, Default::default()).unwrap();
+        let mut adam = girl_nn::Adam::new(named, Default::default()).unwrap();
         for _ in 0..steps.min(2) {
             let t0 = Instant::now();
             let loss = model.loss(&data, &(), 0, &mut noise).unwrap();
             let t1 = Instant::now();
             let mut grads = loss.total.backward().unwrap();
             let t2 = Instant::now();
-            girl_traits::nn::clip_grad_norm(&mut grads, &vars, 100.0).unwrap();
+            girl_nn::clip_grad_norm(&mut grads, &vars, 100.0).unwrap();
             adam.step(&grads).unwrap();
             let t3 = Instant::now();
             fwd.push((t1 - t0).as_secs_f64() * 1e3);

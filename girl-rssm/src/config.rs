@@ -1,7 +1,7 @@
 //! Configuration: the world model's sizes and loss weights, with the paper's values
 //! (tab:hyperparams, sec:details) as [`RssmConfig::paper`] and a small CPU preset.
 
-use girl_trust::SignalConfig;
+use girl_traits::SignalConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{invalid, Result};

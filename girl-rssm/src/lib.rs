@@ -37,19 +37,14 @@
 //! ```
 
 pub mod config;
-pub mod conv;
-mod cpu;
-mod dense;
 mod error;
 pub mod flops;
-mod heads;
+mod fused;
 mod io;
-mod kl;
 mod loss;
 mod model;
 mod params;
 mod prior;
-mod recur;
 mod rollout;
 mod train;
 

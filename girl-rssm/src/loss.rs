@@ -2,12 +2,12 @@
 //! `J_GIRL = J_I-ELBO − μ·L_cm` (eq:cm_loss), plus the semantic head's regression.
 
 use candle_core::{DType, Tensor};
+use girl_traits::Signals;
 use girl_traits::{softplus, DiagGaussian, DriftStats, Noise, TrustRegion};
-use girl_trust::Signals;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
-use crate::kl::member_kl;
+use crate::fused::kl::member_kl;
 use crate::model::{Posterior, Rssm, SequenceBatch};
 
 /// Every term of one batch's loss, as scalar tensors (means over the B·T positions), so that each

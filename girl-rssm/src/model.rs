@@ -7,11 +7,11 @@ use candle_core::{DType, Device, Tensor, Var, D};
 use candle_nn::ops::sigmoid;
 use girl_traits::{DiagGaussian, Noise};
 
-use crate::conv::{conv2d_nhwc_act, conv_transpose2d_nhwc_act};
-use crate::dense::DenseAct;
 use crate::error::{invalid, shape, Result};
 use crate::params::{Init, Params, View};
 use crate::{EnsemblePrior, ParamGroup, RssmConfig};
+use girl_nn::conv::{conv2d_nhwc_act, conv_transpose2d_nhwc_act};
+use girl_nn::DenseAct;
 
 /// Observations of a batch of sequences; the fields the config declares must be present.
 #[derive(Clone, Debug, Default)]
@@ -93,7 +93,7 @@ impl Posterior {
 /// Which implementation of the GRU + posterior recurrence [`Rssm::observe`] runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum RollPath {
-    /// One fused op with a hand-written backward ([`crate::recur`]); CPU only.
+    /// One fused op with a hand-written backward ([`crate::fused::recur`]); CPU only.
     Fused,
     /// A loop of candle ops (any device).
     Ops,
@@ -461,7 +461,7 @@ impl Rssm {
         })
     }
 
-    /// The recurrence as one fused CPU op ([`crate::recur`]); everything that does not depend on
+    /// The recurrence as one fused CPU op ([`crate::fused::recur`]); everything that does not depend on
     /// the recurrence is computed here for all positions at once, with candle ops.
     fn observe_fused(
         &self,
@@ -495,7 +495,7 @@ impl Rssm {
         // the embedding's share of the posterior's first layer, for every position at once
         let embed_term = p.post_e.fwd(embed)?.reshape((b, t, c.hidden))?;
         let data = Tensor::cat(&[eps, keep, actions.clone()], 2)?.contiguous()?;
-        let dims = crate::recur::Dims {
+        let dims = crate::fused::recur::Dims {
             b,
             t,
             n,
@@ -506,7 +506,7 @@ impl Rssm {
         let out = weights.apply_op3(
             &embed_term.contiguous()?,
             &data,
-            crate::recur::PosteriorRoll::new(dims, c.min_std),
+            crate::fused::recur::PosteriorRoll::new(dims, c.min_std),
         )?;
         Ok(Posterior {
             h: out.narrow(2, 0, n)?,

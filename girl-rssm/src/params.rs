@@ -7,9 +7,9 @@ use candle_core::{DType, Device, Tensor, Var};
 use girl_traits::Noise;
 use serde::{Deserialize, Serialize};
 
-use crate::dense::{dense, DenseAct};
 use crate::error::Result;
 use crate::RssmConfig;
+use girl_nn::dense::{dense, DenseAct};
 
 /// The parameter groups of the world model; every variable name starts with its group's prefix.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -147,7 +147,7 @@ impl Linear {
         self.fwd_act(x, DenseAct::Identity)
     }
 
-    /// `act(x·W + b)`, one fused op on CPU ([`crate::dense`]).
+    /// `act(x·W + b)`, one fused op on CPU ([`girl_nn::dense`]).
     pub fn fwd_act(&self, x: &Tensor, act: DenseAct) -> Result<Tensor> {
         Ok(dense(x, &self.w, self.b.as_ref(), act)?)
     }

@@ -5,11 +5,11 @@
 use candle_core::{Tensor, D};
 use girl_traits::{DiagGaussian, Prior};
 
-use crate::dense::DenseAct;
 use crate::error::{shape, Result};
 use crate::model::std_from_raw;
 use crate::params::PriorParams;
 use crate::RssmConfig;
+use girl_nn::DenseAct;
 
 /// The K gated prior heads of a [`crate::Rssm`] (shares its weights).
 ///
@@ -29,7 +29,7 @@ impl EnsemblePrior {
     }
 
     /// [`EnsemblePrior::members_at`] with the members' second layers as one fused op
-    /// ([`crate::heads`], CPU) or as candle ops.
+    /// ([`crate::fused::heads`], CPU) or as candle ops.
     pub(crate) fn members_with(&self, h: &Tensor, c: &Tensor, fused: bool) -> Result<DiagGaussian> {
         let cfg = &self.cfg;
         let (k, hid, d, dg) = (cfg.ensemble, cfg.hidden, cfg.stoch, cfg.grounding_dim);
@@ -67,8 +67,8 @@ impl EnsemblePrior {
                 ],
                 0,
             )?;
-            let heads = crate::heads::PriorHeads {
-                dims: crate::heads::HeadDims { n, k, hid, dg, d },
+            let heads = crate::fused::heads::PriorHeads {
+                dims: crate::fused::heads::HeadDims { n, k, hid, dg, d },
                 min_std: cfg.min_std as f32,
             };
             let out = hidden.apply_op3(&gate, &weights, heads)?; // [K, N, 2d]
@@ -131,7 +131,7 @@ mod tests {
 
     use crate::{ObsConfig, Rssm, RssmConfig};
 
-    use crate::cpu::max_rel_diff as max_rel;
+    use girl_nn::cpu::max_rel_diff as max_rel;
 
     /// The fused heads and the candle-op heads give the same members and the same gradients
     /// for h, c and every prior variable.
@@ -188,7 +188,7 @@ mod tests {
         }
         eprintln!(
             "prior heads parity [{}]: outputs {out:.1e} (< 1e-5), gradients {worst:.1e} (< 1e-4)",
-            girl_traits::simd::kernel()
+            girl_nn::simd::kernel()
         );
     }
 }

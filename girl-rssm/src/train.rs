@@ -1,7 +1,7 @@
 //! One world-model train step: forward (eq:full), backward, global-norm clipping, Adam.
 
 use candle_core::Var;
-use girl_traits::nn::{Adam, AdamParams};
+use girl_nn::{Adam, AdamParams};
 use girl_traits::{DriftStats, Noise, TrustRegion};
 
 use crate::error::Result;
@@ -22,7 +22,7 @@ pub struct StepOutput {
     pub grad_norm: f64,
 }
 
-/// Adam ([`girl_traits::nn::Adam`], no weight decay) over the model's non-frozen variables.
+/// Adam ([`girl_nn::Adam`], no weight decay) over the model's non-frozen variables.
 pub struct Trainer {
     cfg: TrainConfig,
     opt: Adam,
@@ -79,7 +79,7 @@ impl Trainer {
         let metrics = loss.metrics(model.config().loss.consistency)?;
         girl_traits::ensure_finite("world-model loss", metrics.total)?;
         let mut grads = loss.total.backward()?;
-        let grad_norm = girl_traits::nn::clip_grad_norm(
+        let grad_norm = girl_nn::clip_grad_norm(
             &mut grads,
             &self.vars,
             self.cfg.grad_clip.unwrap_or(f64::INFINITY),

@@ -5,8 +5,27 @@ mod common;
 use candle_core::Device;
 use common::{synthetic, tiny};
 use girl_rssm::{ObsConfig, Rssm, RssmConfig, TrainConfig, Trainer};
-use girl_traits::{Noise, TrustRegion};
-use girl_trust::TrustRegionConfig;
+use girl_traits::{DriftStats, Noise, Result, TrustRegion};
+
+/// A region whose β follows the drift (β ← β·(1 + Δ/10)), so that a run's β depends on every
+/// step before it; girl-trust's regions are checked against the model in the root crate's tests.
+struct DriftFollowing(f64);
+
+impl TrustRegion for DriftFollowing {
+    fn beta(&self, _task: usize) -> Result<f64> {
+        Ok(self.0)
+    }
+
+    fn delta(&self, _task: usize) -> Result<Option<f64>> {
+        Ok(None)
+    }
+
+    fn update(&mut self, _task: usize, stats: &DriftStats) -> Result<()> {
+        stats.validate()?;
+        self.0 *= 1.0 + stats.drift / 10.0;
+        Ok(())
+    }
+}
 
 #[test]
 fn overfits_a_small_synthetic_dataset() {
@@ -58,7 +77,7 @@ fn seeded_runs_are_reproducible_and_drive_a_trust_region() {
     let run = || {
         let model = Rssm::new(cfg.clone(), &Device::Cpu, 7).unwrap();
         let mut tr = Trainer::new(&model, TrainConfig::default()).unwrap();
-        let mut region = TrustRegionConfig::default().build().unwrap();
+        let mut region = DriftFollowing(1.0);
         let mut noise = Noise::new(3);
         let mut out = Vec::new();
         for step in 0..3 {

@@ -3,12 +3,11 @@
 //! The vocabulary of GIRL: the traits every part implements ([`Grounder`], [`Prior`],
 //! [`TrustRegion`], [`Evaluator`], [`Env`]), the Gaussian math they share ([`DiagGaussian`],
 //! [`GaussianMixture`] with Monte Carlo and Kolchinsky–Tracey entropy estimates), the trust
-//! region's signals ([`drift`], [`eig`], [`rpl`]), seeded [`Noise`], and the crate's [`Error`].
+//! region's signals ([`drift`], [`eig`], [`rpl`], and per batch [`Signals`]), seeded [`Noise`], and the crate's [`Error`].
 //!
 //! Each trait has a trivial implementation ([`ZeroGrounder`], [`StandardNormalPrior`], `()` as a
 //! trust region, [`MeanReturn`], [`LineEnv`]) and a conformance check in [`testing`].
 
-pub mod alloc;
 mod drift;
 mod env;
 mod error;
@@ -16,11 +15,9 @@ mod evaluator;
 mod gaussian;
 mod grounder;
 mod mixture;
-pub mod nn;
 mod noise;
 mod prior;
-pub mod runtime;
-pub mod simd;
+mod signals;
 mod space;
 pub mod testing;
 mod trust;
@@ -34,6 +31,7 @@ pub use grounder::{Grounder, GrounderInput, ObsBatch, ZeroGrounder};
 pub use mixture::{mc_estimate, GaussianMixture, McEstimate, PairwiseDistance};
 pub use noise::{Noise, NoiseState};
 pub use prior::{Prior, StandardNormalPrior};
+pub use signals::{SignalConfig, Signals};
 pub use space::{BoxSpace, ObservationSpace, PixelSpace};
 pub use trust::TrustRegion;
 

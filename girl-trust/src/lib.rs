@@ -23,11 +23,11 @@ mod config;
 mod error;
 mod per_task;
 mod region;
-mod signals;
 pub mod theory;
 
 pub use config::{AdaptiveConfig, ControllerConfig, Rule, TrustRegionConfig, WarmStart};
 pub use error::Error;
+/// The batch signals live in girl-traits beside Δ, EIG and RPL; re-exported for the regions' users.
+pub use girl_traits::{SignalConfig, Signals};
 pub use per_task::PerTask;
 pub use region::{AdaptiveTrustRegion, Anchor, FixedBeta, Phase, Region};
-pub use signals::{SignalConfig, Signals};

@@ -92,7 +92,7 @@ enum Obs {
 }
 
 fn main() -> Result<()> {
-    let cpu = girl_traits::runtime::configure()?;
+    let cpu = girl_nn::runtime::configure()?;
     let cli = Cli::parse();
     match cli.command {
         Command::Train(a) => {
@@ -143,7 +143,7 @@ fn main() -> Result<()> {
         }
         Command::Doctor => {
             println!("{}", girl_envs::doctor());
-            let have: Vec<_> = girl_traits::simd::Kernel::supported_kernels()
+            let have: Vec<_> = girl_nn::simd::Kernel::supported_kernels()
                 .iter()
                 .map(|k| k.name())
                 .collect();
@@ -151,7 +151,7 @@ fn main() -> Result<()> {
                 "CPU kernels: {} (this CPU has {}; force one with {}=...)",
                 cpu.kernel,
                 have.join(", "),
-                girl_traits::simd::KERNEL_VAR
+                girl_nn::simd::KERNEL_VAR
             );
         }
     }

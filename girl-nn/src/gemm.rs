@@ -1,128 +1,253 @@
-//! CPU building blocks of the fused ops ([`crate::recur`], [`crate::dense`], [`crate::heads`],
-//! [`crate::kl`]): GEMM entry points over `girl_traits::simd::gemm`, branch-free activations
-//! that vectorise, and slice helpers.
+//! Matrix products for the CPU kernels: one entry point, [`gemm()`], over strided views
+//! ([`MatRef`]) or weights packed once ([`Packed`]), with a [`Mode`] (write, add, scale) and a
+//! choice of [`Threads`].
+//!
+//! Views and the destination are bounds-checked: an operand that does not fit its slice is an
+//! error, never a read or write outside it. Products of views run on the `gemm` crate (the
+//! kernels behind candle's CPU matmul); packed products on a register-tiled AVX2/AVX-512 kernel
+//! of this crate where the CPU has FMA, else on the `gemm` crate.
 
-use candle_core::{CpuStorage, Layout, Tensor};
-pub(crate) use girl_traits::simd::exp;
-use girl_traits::simd::Kernel;
-pub(crate) use girl_traits::simd_fn;
+use crate::simd::Kernel;
 
-/// The matrix views the kernels' GEMMs read (`girl_traits::simd::MatRef`).
-pub(crate) use girl_traits::simd::MatRef as Mat;
-
-/// `dst [m, n] (+)= lhs [m, k] · rhs [k, n]`, `dst` row-major with row stride `n`; large
-/// products run on candle's thread count.
-pub(crate) fn gemm(
-    dst: &mut [f32],
-    lhs: Mat<'_>,
-    rhs: Mat<'_>,
-    accumulate: bool,
-) -> candle_core::Result<()> {
-    gemm_on(dst, lhs, rhs, accumulate, true)
+/// How a product meets its destination.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Mode {
+    /// `dst = lhs · rhs`.
+    Set,
+    /// `dst += lhs · rhs`.
+    Add,
+    /// `dst = s · lhs · rhs` (not for packed operands).
+    Scaled(f32),
 }
 
-/// [`gemm`] on the calling thread alone when `parallel` is false (for two independent
-/// products run side by side).
-pub(crate) fn gemm_on(
-    dst: &mut [f32],
-    lhs: Mat<'_>,
-    rhs: Mat<'_>,
-    accumulate: bool,
-    parallel: bool,
-) -> candle_core::Result<()> {
-    gemm_into(dst, rhs.cols, lhs, rhs, accumulate, parallel)
+/// Which threads run a product. Each call site fixes its choice, so a seeded run takes the same
+/// path every time; two choices may round differently (a split product blocks its inner
+/// dimension for its own width).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Threads {
+    /// The calling thread alone: for products that already run side by side.
+    Caller,
+    /// rayon's threads for products of at least 2²⁵ multiply-adds (the `gemm` crate's own
+    /// threading); packed products split in halves as with [`Threads::Halves`].
+    Pool,
+    /// The columns in two halves computed side by side, each on one thread: for small-M
+    /// products, where the `gemm` crate's threading repacks the whole right operand on every
+    /// call. Falls back to [`Threads::Pool`] for narrow products (fewer than 64 columns), a
+    /// strided destination or a single thread.
+    Halves,
 }
 
-/// [`gemm_on`] into a destination with row stride `dst_rs ≥ n` (a column block of a wider
-/// matrix).
-pub(crate) fn gemm_into(
+/// The right operand of [`gemm()`].
+#[derive(Clone, Copy)]
+pub enum Rhs<'a> {
+    /// A (strided or transposed) view.
+    View(MatRef<'a>),
+    /// Weights packed once for many products.
+    Packed(&'a Packed),
+}
+
+impl<'a> From<MatRef<'a>> for Rhs<'a> {
+    fn from(v: MatRef<'a>) -> Self {
+        Rhs::View(v)
+    }
+}
+
+impl<'a> From<&'a Packed> for Rhs<'a> {
+    fn from(p: &'a Packed) -> Self {
+        Rhs::Packed(p)
+    }
+}
+
+/// The destination of [`gemm()`]: a row-major `[m, n]` block, dense (row stride `n`, from a
+/// slice or a `Vec`) or with a row stride of its own ([`Dst::strided`], a column block of a
+/// wider matrix).
+pub struct Dst<'a> {
+    data: &'a mut [f32],
+    row_stride: Option<usize>,
+}
+
+impl<'a> Dst<'a> {
+    /// Rows `row_stride ≥ n` values apart.
+    pub fn strided(data: &'a mut [f32], row_stride: usize) -> Self {
+        Self {
+            data,
+            row_stride: Some(row_stride),
+        }
+    }
+}
+
+impl<'a> From<&'a mut [f32]> for Dst<'a> {
+    fn from(data: &'a mut [f32]) -> Self {
+        Self {
+            data,
+            row_stride: None,
+        }
+    }
+}
+
+impl<'a> From<&'a mut Vec<f32>> for Dst<'a> {
+    fn from(data: &'a mut Vec<f32>) -> Self {
+        Self {
+            data: data.as_mut_slice(),
+            row_stride: None,
+        }
+    }
+}
+
+/// `dst [m, n]` `=`, `+=` or `= s ·` (by `mode`) `lhs [m, k] · rhs [k, n]`, on the threads
+/// `threads` asks for. The one matrix product of the workspace's CPU kernels.
+pub fn gemm<'d, 'r>(
+    dst: impl Into<Dst<'d>>,
+    lhs: MatRef<'_>,
+    rhs: impl Into<Rhs<'r>>,
+    mode: Mode,
+    threads: Threads,
+) -> candle_core::Result<()> {
+    let (accumulate, scale) = match mode {
+        Mode::Set => (false, 1.0),
+        Mode::Add => (true, 1.0),
+        Mode::Scaled(s) => (false, s),
+    };
+    let (dst, rhs) = (dst.into(), rhs.into());
+    let n = match rhs {
+        Rhs::View(r) => r.cols,
+        Rhs::Packed(p) => p.n,
+    };
+    let (out, rs) = (dst.data, dst.row_stride.unwrap_or(n));
+    match (rhs, threads) {
+        (Rhs::View(r), Threads::Caller) => product(out, rs, lhs, r, accumulate, scale, false),
+        (Rhs::View(r), Threads::Pool) => product(out, rs, lhs, r, accumulate, scale, true),
+        (Rhs::View(r), Threads::Halves) => halves(out, rs, lhs, r, accumulate, scale),
+        (Rhs::Packed(_), _) if scale != 1.0 => {
+            candle_core::bail!("packed products take Mode::Set or Mode::Add, not {mode:?}")
+        }
+        (Rhs::Packed(w), t) => packed_product(out, rs, lhs, w, accumulate, t == Threads::Caller),
+    }
+}
+
+/// A matrix view of a slice: element `(i, j)` at `data[i · row_stride + j · col_stride]`.
+#[derive(Clone, Copy, Debug)]
+pub struct MatRef<'a> {
+    /// The backing values.
+    pub data: &'a [f32],
+    /// Rows.
+    pub rows: usize,
+    /// Columns.
+    pub cols: usize,
+    /// Distance between rows.
+    pub row_stride: usize,
+    /// Distance between columns.
+    pub col_stride: usize,
+}
+
+impl<'a> MatRef<'a> {
+    /// A contiguous row-major `rows × cols` matrix.
+    pub fn dense(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Self::strided(data, rows, cols, cols)
+    }
+
+    /// `rows × cols` with rows `row_stride` apart (a column block of a wider matrix).
+    pub fn strided(data: &'a [f32], rows: usize, cols: usize, row_stride: usize) -> Self {
+        Self {
+            data,
+            rows,
+            cols,
+            row_stride,
+            col_stride: 1,
+        }
+    }
+
+    /// The transpose (no copy).
+    pub fn t(self) -> Self {
+        Self {
+            rows: self.cols,
+            cols: self.rows,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+            ..self
+        }
+    }
+
+    /// Whether every element lies inside `data`.
+    pub fn in_bounds(&self) -> bool {
+        self.rows == 0
+            || self.cols == 0
+            || (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride
+                < self.data.len()
+    }
+}
+
+/// Products of at least this many multiply-adds may use rayon's threads.
+const PARALLEL_MIN: usize = 1 << 25;
+
+/// `dst [m, n] (+)= scale · lhs [m, k] · rhs [k, n]` on the `gemm` crate, `dst` row-major with
+/// row stride `dst_rs ≥ n`; with `parallel`, a large product runs on rayon's threads. The one
+/// place the workspace calls into `gemm`: operands out of bounds are an error, never a read or
+/// write outside the slices.
+fn product(
     dst: &mut [f32],
     dst_rs: usize,
-    lhs: Mat<'_>,
-    rhs: Mat<'_>,
+    lhs: MatRef<'_>,
+    rhs: MatRef<'_>,
     accumulate: bool,
+    scale: f32,
     parallel: bool,
 ) -> candle_core::Result<()> {
-    girl_traits::simd::gemm(dst, dst_rs, lhs, rhs, accumulate, 1.0, parallel)
-        .map_err(|e| candle_core::Error::Msg(format!("fused op: {e}")))
-}
-
-#[inline(always)]
-pub(crate) fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + exp(-x))
-}
-
-/// `tanh x = 2 σ(2x) − 1` (absolute error about 10⁻⁷).
-#[inline(always)]
-pub(crate) fn tanh(x: f32) -> f32 {
-    2.0 * sigmoid(2.0 * x) - 1.0
-}
-
-/// ELU with α = 1, branch-free (`max(x, 0) + e^{min(x, 0)} − 1`): a branch on the sign
-/// mispredicts on half the elements of a layer and keeps the loop from vectorising.
-#[inline(always)]
-pub(crate) fn elu(x: f32) -> f32 {
-    x.max(0.0) + (exp(x.min(0.0)) - 1.0)
-}
-
-/// `elu′` from the output `y = elu(x)`: 1 for `y > 0`, else `y + 1` (which is ≤ 1).
-#[inline(always)]
-pub(crate) fn elu_slope(y: f32) -> f32 {
-    (y + 1.0).min(1.0)
-}
-
-/// `acc[j] += Σ_i m[i, j]` for a row-major `m` with `acc.len()` columns.
-pub(crate) fn col_sums(acc: &mut [f32], m: &[f32]) {
-    for row in m.chunks_exact(acc.len()) {
-        for (s, v) in acc.iter_mut().zip(row) {
-            *s += v;
-        }
-    }
-}
-
-/// The contiguous `f32` data of a custom op's input, checked to hold `len` elements.
-pub(crate) fn slice<'a>(
-    s: &'a CpuStorage,
-    l: &Layout,
-    what: &str,
-    len: usize,
-) -> candle_core::Result<&'a [f32]> {
-    let Some((a, b)) = l.contiguous_offsets() else {
-        candle_core::bail!("fused op: {what} must be contiguous")
-    };
-    let data = &s.as_slice::<f32>()?[a..b];
-    if data.len() != len {
+    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
+    let dst_fits = m == 0 || n == 0 || (dst_rs >= n && (m - 1) * dst_rs + n <= dst.len());
+    if rhs.rows != k || !lhs.in_bounds() || !rhs.in_bounds() || !dst_fits {
         candle_core::bail!(
-            "fused op: {what} has {} elements, expected {len}",
-            data.len()
+            "GEMM operands: expected [{m}, {k}] · [{k}, {n}] inside their slices, got [{m}, {k}] \
+             · [{}, {n}], dst {} values with row stride {dst_rs}",
+            rhs.rows,
+            dst.len()
         )
     }
-    Ok(data)
-}
-
-/// The `f32` data of a tensor for a custom op's backward pass: borrowed from its CPU storage
-/// when contiguous, else a contiguous copy.
-pub(crate) enum Data<'a> {
-    Borrowed(girl_traits::simd::CpuSlice<'a>),
-    Owned(Vec<f32>),
-}
-
-impl Data<'_> {
-    /// The values.
-    pub(crate) fn as_slice(&self) -> &[f32] {
-        match self {
-            Data::Borrowed(s) => s.as_slice(),
-            Data::Owned(v) => v,
-        }
+    if m == 0 || n == 0 {
+        return Ok(());
     }
-}
-
-/// [`Data`] of `t`.
-pub(crate) fn data(t: &Tensor) -> candle_core::Result<Data<'_>> {
-    Ok(match girl_traits::simd::cpu_slice(t) {
-        Some(s) => Data::Borrowed(s),
-        None => Data::Owned(t.flatten_all()?.to_vec1::<f32>()?),
-    })
+    if k == 0 {
+        if !accumulate {
+            for row in 0..m {
+                dst[row * dst_rs..row * dst_rs + n].fill(0.0);
+            }
+        }
+        return Ok(());
+    }
+    let threads = rayon::current_num_threads();
+    let par = if parallel && threads > 1 && m * n * k >= PARALLEL_MIN {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the checks above keep every element the kernel reads inside `lhs.data` and
+    // `rhs.data`, and every element it writes, `(i, j) ↦ i·dst_rs + j`, inside `dst`; `dst` is
+    // borrowed mutably, so it aliases neither operand.
+    #[allow(unsafe_code)]
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            dst_rs as isize,
+            accumulate,
+            lhs.data.as_ptr(),
+            lhs.col_stride as isize,
+            lhs.row_stride as isize,
+            rhs.data.as_ptr(),
+            rhs.col_stride as isize,
+            rhs.row_stride as isize,
+            1.0,
+            scale,
+            false,
+            false,
+            false,
+            par,
+        )
+    }
+    Ok(())
 }
 
 /// Runs `left` and `right` side by side on the column blocks `..split` and `split..` of a
@@ -163,53 +288,42 @@ fn columns_side_by_side(
 /// `dst [m, n] (+)= lhs · rhs` with the columns split in two halves computed side by side,
 /// each on one thread: for small-M products, where the `gemm` crate's own threading repacks
 /// the whole right operand on every call.
-pub(crate) fn gemm_split(
+fn halves(
     dst: &mut [f32],
-    lhs: Mat<'_>,
-    rhs: Mat<'_>,
+    dst_rs: usize,
+    lhs: MatRef<'_>,
+    rhs: MatRef<'_>,
     accumulate: bool,
+    scale: f32,
 ) -> candle_core::Result<()> {
     let n = rhs.cols;
-    if candle_core::utils::get_num_threads() < 2 || n < 64 || dst.len() < lhs.rows * n {
-        return gemm(dst, lhs, rhs, accumulate);
+    let threads = candle_core::utils::get_num_threads();
+    if threads < 2 || n < 64 || dst_rs != n || dst.len() < lhs.rows * n {
+        return product(dst, dst_rs, lhs, rhs, accumulate, scale, true);
     }
     let half = (n / 2).div_ceil(16) * 16;
-    let right = Mat {
+    let right = MatRef {
         data: rhs.data.get(half * rhs.col_stride..).unwrap_or(&[]),
         cols: n - half,
         ..rhs
     };
-    let left = Mat { cols: half, ..rhs };
+    let left = MatRef { cols: half, ..rhs };
     columns_side_by_side(
         dst,
         (lhs.rows, n),
         half,
         accumulate,
-        |l| gemm_on(l, lhs, left, accumulate, false),
-        |r| gemm_on(r, lhs, right, accumulate, false),
+        |l| product(l, half, lhs, left, accumulate, scale, false),
+        |r| product(r, n - half, lhs, right, accumulate, scale, false),
     )
 }
 
-/// The largest elementwise difference of two tensors of one shape, relative to the largest
-/// magnitude in `reference` (the fused ops' tests compare against candle-op paths with it).
-#[cfg(test)]
-pub(crate) fn max_rel_diff(got: &Tensor, reference: &Tensor) -> f32 {
-    let a = got.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    let b = reference.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    assert_eq!(a.len(), b.len(), "tensors of different sizes");
-    let scale = b.iter().map(|v| v.abs()).fold(1e-6f32, f32::max);
-    a.iter()
-        .zip(&b)
-        .map(|(x, y)| (x - y).abs() / scale)
-        .fold(0.0, f32::max)
-}
-
-/// A right operand `W [k, n]` packed once for [`gemm_packed`]. On CPUs with the packed kernel
+/// A right operand `W [k, n]` packed once for many products ([`Rhs::Packed`]). On CPUs with the packed kernel
 /// (see [`packed_kernel`]): column panels of 64, each `[k][64]` contiguous (the last one
 /// zero-padded). Elsewhere: a row-major copy for the `gemm` crate, which runs small-M products
 /// with a transposed operand at half speed. The recurrence multiplies the same weights by a
 /// 50-row left operand at every step, and the `gemm` crate repacks them on every call.
-pub(crate) struct Packed {
+pub struct Packed {
     k: usize,
     n: usize,
     /// `Some(AVX-512?)` when `data` holds panels, `None` when it is row-major.
@@ -222,13 +336,13 @@ const PANEL: usize = 64;
 
 impl Packed {
     /// Packs any (strided or transposed) view for this process's kernel variant.
-    pub(crate) fn new(w: Mat<'_>) -> Self {
-        Self::for_kernel(w, girl_traits::simd::kernel())
+    pub fn new(w: MatRef<'_>) -> Self {
+        Self::for_kernel(w, crate::simd::kernel())
     }
 
     /// Packs for `variant` (the parity test runs every variant in one process); a variant the
     /// CPU lacks ([`Kernel::supported`]) packs for the `gemm` crate instead.
-    fn for_kernel(w: Mat<'_>, variant: Kernel) -> Self {
+    fn for_kernel(w: MatRef<'_>, variant: Kernel) -> Self {
         let (k, n) = (w.rows, w.cols);
         let at = |kk: usize, c: usize| w.data[kk * w.row_stride + c * w.col_stride];
         let kernel = if variant.supported() {
@@ -413,7 +527,7 @@ fn packed_v3(
 /// Which packed kernel a variant runs: `Some(true)` AVX-512, `Some(false)` AVX2 + FMA, `None`
 /// neither (the products then go through the `gemm` crate: without FMA the kernel's `mul_add`
 /// would be a library call per element). The variant is the process's
-/// [`girl_traits::simd::kernel`] (the widest the CPU has, or `GIRL_CPU_KERNEL`'s), which is
+/// [`crate::simd::kernel`] (the widest the CPU has, or `GIRL_CPU_KERNEL`'s), which is
 /// always one the CPU supports.
 fn packed_kernel(kernel: Kernel) -> Option<bool> {
     match kernel {
@@ -437,7 +551,7 @@ fn run_packed(
     #[cfg(target_arch = "x86_64")]
     {
         // SAFETY: `Packed` holds panels only for a variant the CPU supports (`Packed::for_kernel`,
-        // from `girl_traits::simd::kernel` or a supported variant in the tests).
+        // from `crate::simd::kernel` or a supported variant in the tests).
         #[allow(unsafe_code)]
         unsafe {
             if v4 {
@@ -454,30 +568,42 @@ fn run_packed(
     }
 }
 
-/// `dst [m, n] (+)= x [m, k] · W` for a packed `W`: on the packed kernel with the panels split
-/// in two halves computed side by side, or through [`gemm_split`] on CPUs without FMA.
-pub(crate) fn gemm_packed(
+/// `dst [m, n] (+)= x [m, k] · W` for a packed `W`: on the packed kernel, with the panels split
+/// in two halves computed side by side unless `serial`, or through [`halves`] on CPUs without
+/// FMA.
+fn packed_product(
     dst: &mut [f32],
-    x: Mat<'_>,
+    dst_rs: usize,
+    x: MatRef<'_>,
     w: &Packed,
     accumulate: bool,
+    serial: bool,
 ) -> candle_core::Result<()> {
     let (m, k, n) = (x.rows, x.cols, w.n);
     let Some(v4) = w.kernel else {
-        return gemm_split(dst, x, Mat::dense(&w.data, w.k, n), accumulate);
+        return halves(
+            dst,
+            dst_rs,
+            x,
+            MatRef::dense(&w.data, w.k, n),
+            accumulate,
+            1.0,
+        );
     };
     let contiguous = x.col_stride == 1 && x.row_stride == k && x.data.len() >= m * k;
-    if k != w.k || dst.len() < m * n || !contiguous {
+    let dst_fits = m == 0 || (dst_rs >= n && (m - 1) * dst_rs + n <= dst.len());
+    if k != w.k || !dst_fits || !contiguous {
         candle_core::bail!(
-            "fused op: packed product [{m}, {k}] · [{}, {n}] into {} values (x must be row-major)",
+            "packed product [{m}, {k}] · [{}, {n}] into {} values with row stride {dst_rs} (x \
+             must be row-major)",
             w.k,
             dst.len()
         )
     }
     let xs = &x.data[..m * k];
     let count = n.div_ceil(PANEL);
-    if count < 2 || candle_core::utils::get_num_threads() < 2 {
-        run_packed(v4, dst, n, xs, w, 0..count, 0, accumulate);
+    if serial || dst_rs != n || count < 2 || candle_core::utils::get_num_threads() < 2 {
+        run_packed(v4, dst, dst_rs, xs, w, 0..count, 0, accumulate);
         return Ok(());
     }
     let half = count / 2;
@@ -499,8 +625,54 @@ pub(crate) fn gemm_packed(
 }
 
 #[cfg(test)]
-mod packed_tests {
+mod tests {
     use super::*;
+
+    /// Strided GEMM views: a column block times a transpose, and out-of-bounds operands are
+    /// an error.
+    #[test]
+    fn gemm_reads_strided_views_and_checks_bounds() {
+        // a = [[1, 2, 9], [3, 4, 9]] read as its first two columns, times [[1, 1], [0, 1]]ᵀ
+        let a = [1.0, 2.0, 9.0, 3.0, 4.0, 9.0];
+        let b = [1.0, 1.0, 0.0, 1.0];
+        let mut c = [0.0f32; 4];
+        let (lhs, rhs) = (MatRef::strided(&a, 2, 2, 3), MatRef::dense(&b, 2, 2).t());
+        gemm(&mut c[..], lhs, rhs, Mode::Set, Threads::Pool).unwrap();
+        assert_eq!(c, [3.0, 2.0, 7.0, 4.0]);
+        gemm(&mut c[..], lhs, rhs, Mode::Add, Threads::Caller).unwrap();
+        assert_eq!(c, [6.0, 4.0, 14.0, 8.0]);
+        gemm(&mut c[..], lhs, rhs, Mode::Scaled(2.0), Threads::Halves).unwrap();
+        assert_eq!(c, [6.0, 4.0, 14.0, 8.0]);
+        let short = MatRef::dense(&a[..5], 2, 3);
+        assert!(gemm(
+            &mut c[..],
+            short,
+            MatRef::dense(&b, 2, 2),
+            Mode::Set,
+            Threads::Caller
+        )
+        .is_err());
+        assert!(gemm(&mut c[..3], lhs, rhs, Mode::Set, Threads::Pool).is_err());
+        // into a column block of a wider matrix
+        let mut wide = [0.0f32; 6];
+        gemm(
+            Dst::strided(&mut wide[1..], 3),
+            lhs,
+            rhs,
+            Mode::Set,
+            Threads::Halves,
+        )
+        .unwrap();
+        assert_eq!(wide, [0.0, 3.0, 2.0, 0.0, 7.0, 4.0]);
+        assert!(gemm(
+            Dst::strided(&mut wide[2..], 3),
+            lhs,
+            rhs,
+            Mode::Set,
+            Threads::Caller
+        )
+        .is_err());
+    }
 
     /// The packed kernel equals the `gemm` crate on every variant this CPU has, for widths
     /// that are not multiples of a panel, rows not multiples of the 4-row tile, and both write
@@ -521,13 +693,20 @@ mod packed_tests {
             let w: Vec<f32> = (0..k * n)
                 .map(|i| ((i * 5) % 11) as f32 / 5.0 - 1.0)
                 .collect();
-            let wv = Mat::dense(&w, k, n);
+            let wv = MatRef::dense(&w, k, n);
             let packed = Packed::for_kernel(wv, variant);
-            for accumulate in [false, true] {
+            for mode in [Mode::Set, Mode::Add] {
                 let init: Vec<f32> = (0..m * n).map(|i| (i % 3) as f32).collect();
                 let (mut a, mut b) = (init.clone(), init);
-                gemm_packed(&mut a, Mat::dense(&x, m, k), &packed, accumulate).unwrap();
-                gemm(&mut b, Mat::dense(&x, m, k), wv, accumulate).unwrap();
+                gemm(
+                    &mut a,
+                    MatRef::dense(&x, m, k),
+                    &packed,
+                    mode,
+                    Threads::Halves,
+                )
+                .unwrap();
+                gemm(&mut b, MatRef::dense(&x, m, k), wv, mode, Threads::Pool).unwrap();
                 same += a
                     .iter()
                     .zip(&b)
@@ -555,19 +734,33 @@ mod packed_tests {
         let (m, k, n) = (50, 548, 1536);
         let x = vec![0.5f32; m * k];
         let w = vec![0.25f32; k * n];
-        let wv = Mat::dense(&w, k, n);
+        let wv = MatRef::dense(&w, k, n);
         let packed = Packed::new(wv);
         let mut dst = vec![0.0f32; m * n];
         let flops = 2.0 * (m * n * k) as f64 * 200.0;
         for _ in 0..3 {
             let t0 = std::time::Instant::now();
             for _ in 0..200 {
-                gemm_packed(&mut dst, Mat::dense(&x, m, k), &packed, true).unwrap();
+                gemm(
+                    &mut dst,
+                    MatRef::dense(&x, m, k),
+                    &packed,
+                    Mode::Add,
+                    Threads::Halves,
+                )
+                .unwrap();
             }
             let packed_gf = flops / t0.elapsed().as_secs_f64() / 1e9;
             let t0 = std::time::Instant::now();
             for _ in 0..200 {
-                gemm_split(&mut dst, Mat::dense(&x, m, k), wv, true).unwrap();
+                gemm(
+                    &mut dst,
+                    MatRef::dense(&x, m, k),
+                    wv,
+                    Mode::Add,
+                    Threads::Halves,
+                )
+                .unwrap();
             }
             let split_gf = flops / t0.elapsed().as_secs_f64() / 1e9;
             println!("packed {packed_gf:.0} GFLOP/s, gemm crate split {split_gf:.0} GFLOP/s");

@@ -1,9 +1,9 @@
 //! The batch signals the trust region reads, computed from the posterior and the ensemble.
 
-use candle_core::{DType, Tensor};
-use girl_traits::{
+use crate::{
     drift, eig, rpl, DiagGaussian, DriftStats, EigEstimator, Error, Noise, Result, RplEstimator,
 };
+use candle_core::{DType, Tensor};
 use serde::{Deserialize, Serialize};
 
 /// Which estimators give EIG_t and RPL_t (see [`EigEstimator`] and [`RplEstimator`]).

@@ -11,7 +11,7 @@
 
 use candle_core::{CpuStorage, CustomOp2, Layout, Shape, Tensor};
 
-use crate::cpu::{data, slice};
+use girl_nn::cpu::{data, slice};
 
 /// `q` `[N, 2d]` (`[μ | σ]`) × members `[K, N, 2d]` → `[N]`.
 #[derive(Clone, Copy, Debug)]

@@ -31,7 +31,7 @@ pub struct CpuSettings {
 /// first thing in `main`, before any thread starts and before the first tensor op (candle reads
 /// the variable once). Fails, before anything else is set, when `GIRL_CPU_KERNEL` names a
 /// variant that is unknown or that this CPU cannot run.
-pub fn configure() -> crate::Result<CpuSettings> {
+pub fn configure() -> girl_traits::Result<CpuSettings> {
     let kernel = crate::simd::kernel_choice()?;
     let retain = crate::alloc::retain_freed_memory();
     let single = std::env::var_os("CANDLE_NUM_THREADS").is_none();

@@ -1,33 +1,15 @@
-//! Building blocks every learning crate of GIRL needs and candle lacks in a usable form:
-//! a LayerNorm that back-propagates (candle-nn's fused `LayerNorm::forward` has no backward
-//! pass), gradient clipping by global norm, and an Adam whose state can be checkpointed
-//! (candle-nn's `AdamW` keeps its moments private).
+//! Optimisation: gradient clipping by global norm, and an Adam whose state can be checkpointed
+//! (candle-nn's `AdamW` keeps its moments private), with a fused single-pass update for `f32`
+//! CPU variables.
 
 use std::collections::HashMap;
 
 use candle_core::backprop::GradStore;
-use candle_core::{DType, Tensor, Var, D};
+use candle_core::{Tensor, Var};
+use girl_traits::{Error, Result};
 use serde::{Deserialize, Serialize};
 
-use crate::{Error, Result};
-
-/// LayerNorm over the last dimension, composed of differentiable ops:
-/// `(x − mean) / √(var + eps) · weight + bias`, with the biased variance (as PyTorch).
-pub fn layer_norm(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
-    let d = x.dim(D::Minus1)?;
-    if weight.dims() != [d] || bias.dims() != [d] {
-        return Err(Error::shape(
-            "layer_norm weight/bias",
-            [d],
-            (weight.dims(), bias.dims()),
-        ));
-    }
-    let mean = x.mean_keepdim(D::Minus1)?;
-    let centred = x.broadcast_sub(&mean)?;
-    let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
-    let normed = centred.broadcast_div(&(var + eps)?.sqrt()?)?;
-    Ok(normed.broadcast_mul(weight)?.broadcast_add(bias)?)
-}
+use crate::state::{restore_f64s, restore_tensor};
 
 /// Scales the gradients of `vars` so that their global ℓ2 norm is at most `max_norm`, as
 /// PyTorch's `clip_grad_norm_`; returns the norm before clipping. A non-finite norm is an error
@@ -66,31 +48,6 @@ pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Res
         }
     }
     Ok(norm)
-}
-
-/// The tensor `key` of a loaded state, checked against the variable it restores: present, of
-/// the variable's shape, converted to its dtype and device. Errors name the tensor.
-pub fn restore_tensor(tensors: &HashMap<String, Tensor>, key: &str, like: &Var) -> Result<Tensor> {
-    let t = tensors
-        .get(key)
-        .ok_or_else(|| Error::invalid("saved state", format!("tensor `{key}` is missing")))?;
-    if t.dims() != like.dims() {
-        return Err(Error::shape(
-            format!("saved tensor `{key}`"),
-            like.dims(),
-            t.dims(),
-        ));
-    }
-    Ok(t.to_dtype(like.dtype())?.to_device(like.device())?)
-}
-
-/// The tensor `key` of a loaded state as f64 values (counters and flags saved as a small
-/// tensor); a missing tensor is an error that names it.
-pub fn restore_f64s(tensors: &HashMap<String, Tensor>, key: &str) -> Result<Vec<f64>> {
-    let t = tensors
-        .get(key)
-        .ok_or_else(|| Error::invalid("saved state", format!("tensor `{key}` is missing")))?;
-    Ok(t.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?)
 }
 
 /// Adam's hyper-parameters (PyTorch's defaults except the learning rate).
@@ -153,7 +110,7 @@ impl Adam {
             ("beta2", params.beta2),
             ("eps", params.eps),
         ] {
-            crate::ensure_finite(name, v)?;
+            girl_traits::ensure_finite(name, v)?;
         }
         if !(params.lr > 0.0
             && (0.0..1.0).contains(&params.beta1)
@@ -333,35 +290,6 @@ fn fused_update(
 mod tests {
     use super::*;
     use candle_core::{DType, Device};
-
-    #[test]
-    fn layer_norm_normalises_and_back_propagates() {
-        let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::new(&[[1.0f64, 2.0, 3.0, 6.0]], &dev).unwrap()).unwrap();
-        let w = Var::from_tensor(&Tensor::ones(4, DType::F64, &dev).unwrap()).unwrap();
-        let b = Var::from_tensor(&Tensor::zeros(4, DType::F64, &dev).unwrap()).unwrap();
-        let y = layer_norm(x.as_tensor(), w.as_tensor(), b.as_tensor(), 1e-5).unwrap();
-        let v = y.flatten_all().unwrap().to_vec1::<f64>().unwrap();
-        let mean = v.iter().sum::<f64>() / 4.0;
-        let var = v.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / 4.0;
-        assert!(mean.abs() < 1e-9 && (var - 1.0).abs() < 1e-4);
-        let loss = (y.sqr().unwrap() * Tensor::new(&[[1.0f64, 0.0, 0.0, 0.0]], &dev).unwrap())
-            .unwrap()
-            .sum_all()
-            .unwrap();
-        let grads = loss.backward().unwrap();
-        for var in [&x, &w, &b] {
-            let g = grads.get(var.as_tensor()).expect("gradient present");
-            let s = g
-                .abs()
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .to_scalar::<f64>()
-                .unwrap();
-            assert!(s > 0.0);
-        }
-    }
 
     #[test]
     fn clipping_bounds_the_global_norm() {

@@ -11,11 +11,13 @@
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
-use crate::cpu::{data, elu, elu_slope, gemm, gemm_on, sigmoid, simd_fn, slice, Mat};
+use crate::cpu::{data, elu, elu_slope, sigmoid, slice};
+use crate::gemm::{gemm, MatRef as Mat, Mode, Threads};
+use crate::simd_fn;
 
 /// The activation a [`Dense`] layer applies.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum DenseAct {
+pub enum DenseAct {
     /// None (a linear layer).
     Identity,
     /// ELU with α = 1.
@@ -79,7 +81,8 @@ fn col_sums_of_blocks<'a>(blocks: impl ParallelIterator<Item = &'a [f32]>, c: us
 
 /// The fused layer: `x` `[N, in]` × `W` `[in, out]` (× `b` `[out]`) → `[N, out]`.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct Dense {
+pub struct Dense {
+    /// The activation.
     pub act: DenseAct,
 }
 
@@ -121,7 +124,13 @@ impl Dense {
                 row.copy_from_slice(b);
             }
         }
-        gemm(&mut y, Mat::dense(x, n, k), Mat::dense(w, k, m), true)?;
+        gemm(
+            &mut y,
+            Mat::dense(x, n, k),
+            Mat::dense(w, k, m),
+            Mode::Add,
+            Threads::Pool,
+        )?;
         if self.act != DenseAct::Identity {
             let act = self.act;
             y.par_chunks_mut(PAR_MIN).for_each(|c| activate(act, c));
@@ -168,23 +177,18 @@ impl Dense {
         let mut dx = x.track_op().then(|| vec![0.0f32; n * k]);
         let mut dw = vec![0.0f32; k * m];
         let side_by_side = dx.is_some() && candle_core::utils::get_num_threads() > 1;
+        let threads = if side_by_side {
+            Threads::Caller
+        } else {
+            Threads::Pool
+        };
         let grad_x = |dx: &mut Vec<f32>| {
-            gemm_on(
-                dx,
-                Mat::dense(dv, n, m),
-                Mat::dense(ws, k, m).t(),
-                false,
-                !side_by_side,
-            )
+            let (dv, wt) = (Mat::dense(dv, n, m), Mat::dense(ws, k, m).t());
+            gemm(dx, dv, wt, Mode::Set, threads)
         };
         let grad_w = |dw: &mut Vec<f32>| {
-            gemm_on(
-                dw,
-                Mat::dense(xs, n, k).t(),
-                Mat::dense(dv, n, m),
-                false,
-                !side_by_side,
-            )
+            let (xt, dv) = (Mat::dense(xs, n, k).t(), Mat::dense(dv, n, m));
+            gemm(dw, xt, dv, Mode::Set, threads)
         };
         match dx.as_mut() {
             Some(dx) if side_by_side => {
@@ -282,7 +286,8 @@ impl CustomOp3 for Dense {
 /// `dy ⊙ act′(y)` and a column sum for the bias, where candle's broadcast add reduces its
 /// gradient with a strided sum over every other dimension.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct BiasAct {
+pub struct BiasAct {
+    /// The activation.
     pub act: DenseAct,
 }
 
@@ -360,7 +365,7 @@ impl CustomOp2 for BiasAct {
 
 /// `act(x + b)` with `b` broadcast over the last dimension: [`BiasAct`] on CPU, candle's ops
 /// elsewhere.
-pub(crate) fn bias_act(x: &Tensor, b: &Tensor, act: DenseAct) -> candle_core::Result<Tensor> {
+pub fn bias_act(x: &Tensor, b: &Tensor, act: DenseAct) -> candle_core::Result<Tensor> {
     if x.device().is_cpu() && x.dtype() == candle_core::DType::F32 && b.rank() == 1 {
         return x.contiguous()?.apply_op2(&b.contiguous()?, BiasAct { act });
     }
@@ -368,7 +373,7 @@ pub(crate) fn bias_act(x: &Tensor, b: &Tensor, act: DenseAct) -> candle_core::Re
 }
 
 /// `act(y)` in candle ops.
-pub(crate) fn dense_act(y: &Tensor, act: DenseAct) -> candle_core::Result<Tensor> {
+pub fn dense_act(y: &Tensor, act: DenseAct) -> candle_core::Result<Tensor> {
     match act {
         DenseAct::Identity => Ok(y.clone()),
         DenseAct::Elu => y.elu(1.0),
@@ -378,7 +383,7 @@ pub(crate) fn dense_act(y: &Tensor, act: DenseAct) -> candle_core::Result<Tensor
 }
 
 /// `act(x·W + b)` for `x` `[N, in]`: the fused op on CPU, candle's ops elsewhere.
-pub(crate) fn dense(
+pub fn dense(
     x: &Tensor,
     w: &Tensor,
     b: Option<&Tensor>,
@@ -397,7 +402,7 @@ pub(crate) fn dense(
 }
 
 /// The same layer in candle ops (any device; the reference the tests compare against).
-pub(crate) fn dense_ops(
+pub fn dense_ops(
     x: &Tensor,
     w: &Tensor,
     b: Option<&Tensor>,
@@ -476,7 +481,7 @@ mod tests {
         }
         eprintln!(
             "dense parity [{}]: values {worst_val:.1e} (< 1e-4), gradients {worst_grad:.1e} (< 1e-4)",
-            girl_traits::simd::kernel()
+            crate::simd::kernel()
         );
     }
 

@@ -75,20 +75,20 @@ impl Kernel {
 
     /// The variant a `GIRL_CPU_KERNEL` value asks for: an error if the name is unknown or the
     /// CPU lacks the variant. An empty value (or `auto`) is [`Kernel::detected`].
-    pub fn from_request(value: &str) -> crate::Result<Kernel> {
+    pub fn from_request(value: &str) -> girl_traits::Result<Kernel> {
         let v = value.trim().to_ascii_lowercase();
         if v.is_empty() || v == "auto" {
             return Ok(Self::detected());
         }
         let Some(k) = Self::ALL.into_iter().find(|k| k.name() == v) else {
-            return Err(crate::Error::invalid(
+            return Err(girl_traits::Error::invalid(
                 KERNEL_VAR,
                 format!("{value:?} is not one of scalar, avx2, avx512, auto"),
             ));
         };
         if !k.supported() {
             let have: Vec<_> = Self::supported_kernels().iter().map(|k| k.name()).collect();
-            return Err(crate::Error::invalid(
+            return Err(girl_traits::Error::invalid(
                 KERNEL_VAR,
                 format!(
                     "this CPU cannot run the {} kernels (it supports {})",
@@ -108,9 +108,9 @@ impl std::fmt::Display for Kernel {
 }
 
 impl std::str::FromStr for Kernel {
-    type Err = crate::Error;
+    type Err = girl_traits::Error;
 
-    fn from_str(s: &str) -> crate::Result<Kernel> {
+    fn from_str(s: &str) -> girl_traits::Result<Kernel> {
         Kernel::from_request(s)
     }
 }
@@ -121,7 +121,7 @@ fn choice() -> &'static Result<Kernel, String> {
     CHOICE.get_or_init(|| {
         let value = std::env::var(KERNEL_VAR).unwrap_or_default();
         Kernel::from_request(&value).map_err(|e| match e {
-            crate::Error::Invalid { reason, .. } => reason,
+            girl_traits::Error::Invalid { reason, .. } => reason,
             e => e.to_string(),
         })
     })
@@ -131,10 +131,10 @@ fn choice() -> &'static Result<Kernel, String> {
 /// the CPU has. An invalid request is an error here; programs check it before their first
 /// update (`runtime::configure`, `girl`'s trainer), so that a forced variant is never ignored
 /// silently.
-pub fn kernel_choice() -> crate::Result<Kernel> {
+pub fn kernel_choice() -> girl_traits::Result<Kernel> {
     choice()
         .clone()
-        .map_err(|reason| crate::Error::invalid(KERNEL_VAR, reason))
+        .map_err(|reason| girl_traits::Error::invalid(KERNEL_VAR, reason))
 }
 
 /// The kernel variant the loops run: [`kernel_choice`], or [`Kernel::detected`] when the
@@ -246,135 +246,6 @@ pub fn cpu_slice(t: &candle_core::Tensor) -> Option<CpuSlice<'_>> {
     }
 }
 
-/// A matrix view of a slice: element `(i, j)` at `data[i · row_stride + j · col_stride]`.
-#[derive(Clone, Copy, Debug)]
-pub struct MatRef<'a> {
-    /// The backing values.
-    pub data: &'a [f32],
-    /// Rows.
-    pub rows: usize,
-    /// Columns.
-    pub cols: usize,
-    /// Distance between rows.
-    pub row_stride: usize,
-    /// Distance between columns.
-    pub col_stride: usize,
-}
-
-impl<'a> MatRef<'a> {
-    /// A contiguous row-major `rows × cols` matrix.
-    pub fn dense(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        Self::strided(data, rows, cols, cols)
-    }
-
-    /// `rows × cols` with rows `row_stride` apart (a column block of a wider matrix).
-    pub fn strided(data: &'a [f32], rows: usize, cols: usize, row_stride: usize) -> Self {
-        Self {
-            data,
-            rows,
-            cols,
-            row_stride,
-            col_stride: 1,
-        }
-    }
-
-    /// The transpose (no copy).
-    pub fn t(self) -> Self {
-        Self {
-            rows: self.cols,
-            cols: self.rows,
-            row_stride: self.col_stride,
-            col_stride: self.row_stride,
-            ..self
-        }
-    }
-
-    /// Whether every element lies inside `data`.
-    pub fn in_bounds(&self) -> bool {
-        self.rows == 0
-            || self.cols == 0
-            || (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride
-                < self.data.len()
-    }
-}
-
-/// Products of at least this many multiply-adds may use rayon's threads.
-const PARALLEL_MIN: usize = 1 << 25;
-
-/// `dst [m, n] (+)= scale · lhs [m, k] · rhs [k, n]`, `dst` row-major with row stride
-/// `dst_rs ≥ n`, on the `gemm` crate (the kernels behind candle's CPU matmul). With `parallel`,
-/// a large product runs on rayon's threads; otherwise on the calling thread. The one place the
-/// workspace's CPU kernels call into `gemm`: operands out of bounds are an error, never a read
-/// or write outside the slices.
-pub fn gemm(
-    dst: &mut [f32],
-    dst_rs: usize,
-    lhs: MatRef<'_>,
-    rhs: MatRef<'_>,
-    accumulate: bool,
-    scale: f32,
-    parallel: bool,
-) -> crate::Result<()> {
-    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
-    let dst_fits = m == 0 || n == 0 || (dst_rs >= n && (m - 1) * dst_rs + n <= dst.len());
-    if rhs.rows != k || !lhs.in_bounds() || !rhs.in_bounds() || !dst_fits {
-        return Err(crate::Error::shape(
-            "GEMM operands",
-            format!("[{m}, {k}] · [{k}, {n}] inside their slices"),
-            format!(
-                "[{m}, {k}] · [{}, {n}], dst {} values with row stride {dst_rs}",
-                rhs.rows,
-                dst.len()
-            ),
-        ));
-    }
-    if m == 0 || n == 0 {
-        return Ok(());
-    }
-    if k == 0 {
-        if !accumulate {
-            for row in 0..m {
-                dst[row * dst_rs..row * dst_rs + n].fill(0.0);
-            }
-        }
-        return Ok(());
-    }
-    let threads = rayon::current_num_threads();
-    let par = if parallel && threads > 1 && m * n * k >= PARALLEL_MIN {
-        gemm::Parallelism::Rayon(threads)
-    } else {
-        gemm::Parallelism::None
-    };
-    // SAFETY: the checks above keep every element the kernel reads inside `lhs.data` and
-    // `rhs.data`, and every element it writes, `(i, j) ↦ i·dst_rs + j`, inside `dst`; `dst` is
-    // borrowed mutably, so it aliases neither operand.
-    #[allow(unsafe_code)]
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            dst_rs as isize,
-            accumulate,
-            lhs.data.as_ptr(),
-            lhs.col_stride as isize,
-            lhs.row_stride as isize,
-            rhs.data.as_ptr(),
-            rhs.col_stride as isize,
-            rhs.row_stride as isize,
-            1.0,
-            scale,
-            false,
-            false,
-            false,
-            par,
-        )
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     /// The polynomial `exp` against libm's over the range the kernels use.
@@ -394,25 +265,6 @@ mod tests {
         fn double(v: &mut [f32]) {
             v.iter_mut().for_each(|x| *x *= 2.0);
         }
-    }
-
-    /// Strided GEMM views: a column block times a transpose, and out-of-bounds operands are
-    /// an error.
-    #[test]
-    fn gemm_reads_strided_views_and_checks_bounds() {
-        use super::{gemm, MatRef};
-        // a = [[1, 2, 9], [3, 4, 9]] read as its first two columns, times [[1, 1], [0, 1]]ᵀ
-        let a = [1.0, 2.0, 9.0, 3.0, 4.0, 9.0];
-        let b = [1.0, 1.0, 0.0, 1.0];
-        let mut c = [0.0f32; 4];
-        let (lhs, rhs) = (MatRef::strided(&a, 2, 2, 3), MatRef::dense(&b, 2, 2).t());
-        gemm(&mut c, 2, lhs, rhs, false, 1.0, true).unwrap();
-        assert_eq!(c, [3.0, 2.0, 7.0, 4.0]);
-        gemm(&mut c, 2, lhs, rhs, true, 2.0, false).unwrap();
-        assert_eq!(c, [9.0, 6.0, 21.0, 12.0]);
-        let short = MatRef::dense(&a[..5], 2, 3);
-        assert!(gemm(&mut c, 2, short, MatRef::dense(&b, 2, 2), false, 1.0, false).is_err());
-        assert!(gemm(&mut c[..3], 2, lhs, rhs, false, 1.0, false).is_err());
     }
 
     /// The kernel request is read and checked: every supported name parses to itself, unknown

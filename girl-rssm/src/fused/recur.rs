@@ -33,9 +33,8 @@ use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
-use crate::cpu::{
-    col_sums, data, elu, elu_slope, gemm, gemm_packed, sigmoid, simd_fn, slice, tanh, Mat, Packed,
-};
+use girl_nn::cpu::{col_sums, data, elu, elu_slope, sigmoid, slice, tanh};
+use girl_nn::{gemm, simd_fn, MatRef as Mat, Mode, Packed, Threads};
 
 simd_fn! {
     /// One row of the GRU cell: gates from the pre-activations `g = [g_r | g_c | g_u]` and
@@ -264,7 +263,13 @@ impl CustomOp3 for PosteriorRoll {
                 gr.copy_from_slice(b_gru);
             }
             let xs = &sv.x[ti * b * xw..(ti + 1) * b * xw];
-            gemm_packed(&mut g, Mat::dense(xs, b, xw), &p_gru, true)?;
+            gemm(
+                &mut g,
+                Mat::dense(xs, b, xw),
+                &p_gru,
+                Mode::Add,
+                Threads::Halves,
+            )?;
             // the gates and h_t
             let (gates, h) = (
                 &mut sv.gates[ti * 4 * plane..(ti + 1) * 4 * plane],
@@ -294,18 +299,25 @@ impl CustomOp3 for PosteriorRoll {
                     *qj = ej + bj;
                 }
             }
-            gemm_packed(
-                q,
+            gemm(
+                &mut *q,
                 Mat::dense(&sv.h[ti * plane..(ti + 1) * plane], b, n),
                 &p_ph,
-                true,
+                Mode::Add,
+                Threads::Halves,
             )?;
             elu_in_place(q);
             // raw = b_po + q·W_po; μ, σ, z
             for rr in raw.chunks_exact_mut(2 * d) {
                 rr.copy_from_slice(b_po);
             }
-            gemm_packed(&mut raw, Mat::dense(q, b, hid), &p_po, true)?;
+            gemm(
+                &mut raw,
+                Mat::dense(q, b, hid),
+                &p_po,
+                Mode::Add,
+                Threads::Halves,
+            )?;
             for bi in 0..b {
                 let row = ti * b + bi;
                 for j in 0..d {
@@ -393,11 +405,12 @@ impl CustomOp3 for PosteriorRoll {
             }
             // dq = draw·W_poᵀ ⊙ elu′
             let dqs = &mut dq[ti * b * hid..(ti + 1) * b * hid];
-            gemm_packed(
-                dqs,
+            gemm(
+                &mut *dqs,
                 Mat::dense(&draw[ti * b * 2 * d..(ti + 1) * b * 2 * d], b, 2 * d),
                 &p_po_t,
-                false,
+                Mode::Set,
+                Threads::Halves,
             )?;
             let qs = &sv.q[ti * b * hid..(ti + 1) * b * hid];
             times_elu_slope(dqs, qs);
@@ -408,7 +421,13 @@ impl CustomOp3 for PosteriorRoll {
                     dh[bi * n + j] = go[j] + dh_next[bi * n + j];
                 }
             }
-            gemm_packed(&mut dh, Mat::dense(dqs, b, hid), &p_ph_t, true)?;
+            gemm(
+                &mut dh,
+                Mat::dense(dqs, b, hid),
+                &p_ph_t,
+                Mode::Add,
+                Threads::Halves,
+            )?;
             // the GRU cell
             let gates = &sv.gates[ti * 4 * plane..(ti + 1) * 4 * plane];
             let (rs, gcs, cands, us) = (
@@ -438,11 +457,12 @@ impl CustomOp3 for PosteriorRoll {
                 break;
             }
             // [dz, dh] = dg·W_zhᵀ; the state gradients flow to step t − 1 through the mask
-            gemm_packed(
+            gemm(
                 &mut dx,
                 Mat::dense(&dg[ti * b * 3 * n..(ti + 1) * b * 3 * n], b, 3 * n),
                 &p_zh_t,
-                false,
+                Mode::Set,
+                Threads::Halves,
             )?;
             for bi in 0..b {
                 let k = sv.keep[ti * b + bi];
@@ -468,19 +488,22 @@ impl CustomOp3 for PosteriorRoll {
                 dw_gru,
                 Mat::dense(&sv.x, rows, xw).t(),
                 Mat::dense(&dg, rows, 3 * n),
-                false,
+                Mode::Set,
+                Threads::Pool,
             )?;
             gemm(
                 dw_ph,
                 Mat::dense(&sv.h, rows, n).t(),
                 Mat::dense(&dq, rows, hid),
-                false,
+                Mode::Set,
+                Threads::Pool,
             )?;
             gemm(
                 dw_po,
                 Mat::dense(&sv.q, rows, hid).t(),
                 Mat::dense(&draw, rows, 2 * d),
-                false,
+                Mode::Set,
+                Threads::Pool,
             )?;
             col_sums(db_gru, &dg);
             col_sums(db_ph, &dq);
@@ -512,7 +535,7 @@ mod tests {
     use crate::model::RollPath;
     use crate::{ObsConfig, Posterior, Rssm, RssmConfig};
 
-    use crate::cpu::max_rel_diff as max_rel;
+    use girl_nn::cpu::max_rel_diff as max_rel;
 
     /// The fused op and the loop of candle ops give the same outputs and the same gradient for
     /// every variable and for the embedding, with episode starts inside the sequences.
@@ -599,7 +622,7 @@ mod tests {
         // the margins per kernel variant (docs/benchmarks.md, "Kernel variants")
         eprintln!(
             "roll parity [{}]: outputs {worst_out:.1e} (< 1e-5), gradients {:.1e} (< 1e-4)",
-            girl_traits::simd::kernel(),
+            girl_nn::simd::kernel(),
             worst_grad.max(e)
         );
     }

@@ -11,7 +11,8 @@
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
-use crate::cpu::{data, gemm, gemm_into, sigmoid, slice, Mat};
+use girl_nn::cpu::{data, sigmoid, slice};
+use girl_nn::{gemm, Dst, MatRef as Mat, Mode, Threads};
 
 /// The sizes of the heads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -92,9 +93,21 @@ impl CustomOp3 for PriorHeads {
                 row.copy_from_slice(b2);
             }
             let w2 = Mat::dense(&w[m * hid * 2 * d..(m + 1) * hid * 2 * d], hid, 2 * d);
-            gemm(y, block(hidden, n, hid, k, m), w2, true)?;
+            gemm(
+                &mut *y,
+                block(hidden, n, hid, k, m),
+                w2,
+                Mode::Add,
+                Threads::Pool,
+            )?;
             let wg = Mat::dense(&w[o[2] + m * dg * d..o[2] + (m + 1) * dg * d], dg, d);
-            gemm(&mut residual, block(gate, n, dg, k, m), wg, false)?;
+            gemm(
+                &mut residual,
+                block(gate, n, dg, k, m),
+                wg,
+                Mode::Set,
+                Threads::Pool,
+            )?;
             for (row, res) in y.chunks_exact_mut(2 * d).zip(residual.chunks_exact(d)) {
                 let (mean, std) = row.split_at_mut(d);
                 for j in 0..d {
@@ -159,13 +172,12 @@ impl CustomOp3 for PriorHeads {
             let wg = &w[o[2] + m * dg * d..o[2] + (m + 1) * dg * d];
             // d hidden_k = draw_k · W2_kᵀ, straight into member k's column block
             if want_h {
-                gemm_into(
-                    &mut dhidden[m * hid..],
-                    k * hid,
+                gemm(
+                    Dst::strided(&mut dhidden[m * hid..], k * hid),
                     Mat::dense(dr, n, 2 * d),
                     Mat::dense(w2, hid, 2 * d).t(),
-                    false,
-                    true,
+                    Mode::Set,
+                    Threads::Pool,
                 )?;
             }
             // dW2_k = hidden_kᵀ · draw_k, db2_k = Σ draw_k
@@ -173,28 +185,29 @@ impl CustomOp3 for PriorHeads {
                 &mut dw[m * hid * 2 * d..(m + 1) * hid * 2 * d],
                 block(hid_v, n, hid, k, m).t(),
                 Mat::dense(dr, n, 2 * d),
-                false,
+                Mode::Set,
+                Threads::Pool,
             )?;
-            crate::cpu::col_sums(&mut dw[o[1] + m * 2 * d..o[1] + (m + 1) * 2 * d], dr);
+            girl_nn::cpu::col_sums(&mut dw[o[1] + m * 2 * d..o[1] + (m + 1) * 2 * d], dr);
             // the gate: residual_k = gate_k · W_g,k feeds the mean
             for (dst, src) in dmean.chunks_exact_mut(d).zip(dr.chunks_exact(2 * d)) {
                 dst.copy_from_slice(&src[..d]);
             }
             if want_g {
-                gemm_into(
-                    &mut dgate[m * dg..],
-                    k * dg,
+                gemm(
+                    Dst::strided(&mut dgate[m * dg..], k * dg),
                     Mat::dense(&dmean, n, d),
                     Mat::dense(wg, dg, d).t(),
-                    false,
-                    true,
+                    Mode::Set,
+                    Threads::Pool,
                 )?;
             }
             gemm(
                 &mut dw[o[2] + m * dg * d..o[2] + (m + 1) * dg * d],
                 block(gate_v, n, dg, k, m).t(),
                 Mat::dense(&dmean, n, d),
-                false,
+                Mode::Set,
+                Threads::Pool,
             )?;
         }
         drop((hid_d, gate_d, w_d, out_d, g_d));

@@ -496,7 +496,7 @@ pub fn conv2d_nhwc(
 }
 
 /// [`conv2d_nhwc`] followed by `act`, with bias and activation fused on CPU.
-pub(crate) fn conv2d_nhwc_act(
+pub fn conv2d_nhwc_act(
     x: &Tensor,
     w: &Tensor,
     b: &Tensor,
@@ -548,7 +548,7 @@ pub fn conv_transpose2d_nhwc(
 }
 
 /// [`conv_transpose2d_nhwc`] followed by `act`, with bias and activation fused on CPU.
-pub(crate) fn conv_transpose2d_nhwc_act(
+pub fn conv_transpose2d_nhwc_act(
     x: &Tensor,
     w: &Tensor,
     b: &Tensor,
