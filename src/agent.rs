@@ -20,6 +20,8 @@ use crate::normalise::StateNorm;
 use crate::replay::{Batch, StepLayout};
 use crate::{Error, Result};
 
+mod prepare;
+
 /// Settings of one training update that are not the parts' own.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

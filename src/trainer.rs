@@ -5,203 +5,31 @@
 //! A run stops, and checkpoints are taken, only at episode boundaries: every episode starts
 //! from `reset(seed_of(episode))`, so a resumed run continues exactly where the saved one was.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use candle_core::{DType, Device, Tensor};
-use girl_envs::EnvOptions;
+use candle_core::{DType, Device};
 use girl_rssm::Rssm;
-use girl_traits::{
-    Env, Error as TraitsError, Metrics, Noise, NoiseState, ObsBatch, Observation, TrustRegion,
-};
+use girl_traits::{Env, Error as TraitsError, Metrics, Noise, NoiseState, TrustRegion};
 use girl_trust::PerTask;
 use serde::{Deserialize, Serialize};
 
 use crate::actor_critic::ActorCritic;
 use crate::agent::{Agent, AgentParts, AgentState};
-use crate::batch::{observations, sequence_batch};
 use crate::checkpoint::CheckpointStore;
+use crate::episode::{run_episode, PolicyMode};
 use crate::fsio::atomic_write;
-use crate::normalise::StateNorm;
-use crate::presets::{AgentConfig, EnvSpec, Preset, Size};
-use crate::replay::{Batch, Replay, StepLayout, StepRecord};
+use crate::replay::{Batch, Replay, StepLayout};
 use crate::{Error, Result};
 
-/// Everything a run is: saved as `config.json` in its directory.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RunConfig {
-    /// An env id (`native/reacher`, `dmc/cheetah-run`, ...) or `suite:NAME` for a multi-task run.
-    pub env: String,
-    /// Env options (observations, frame size, action repeat, distractors).
-    pub env_options: EnvOptions,
-    /// The preset the agent came from (for tables).
-    pub preset: Preset,
-    /// The preset's size.
-    pub size: Size,
-    /// The run's seed.
-    pub seed: u64,
-    /// Env steps to train for (the run stops at the first episode end at or after it).
-    pub steps: u64,
-    /// Random-action steps before the first update (5·10⁴ in the paper).
-    pub prefill: u64,
-    /// Env steps per update: the paper's 1:4 collect/update ratio read as one update every
-    /// four env steps (a replay ratio of B·T/4 ≈ 625, close to DreamerV3's 512).
-    pub env_steps_per_update: u64,
-    /// Sequences per batch B.
-    pub batch: usize,
-    /// Steps per sequence T.
-    pub seq: usize,
-    /// Env steps between evaluations (0: only at the end).
-    pub eval_every: u64,
-    /// Evaluation episodes per task.
-    pub eval_episodes: usize,
-    /// Env steps between checkpoints (taken at the next episode end).
-    pub checkpoint_every: u64,
-    /// Updates between train-metric lines in `metrics.jsonl`.
-    pub log_every: u64,
-    /// Longest DFM horizon L measured on held-out evaluation episodes.
-    pub dfm_horizon: usize,
-    /// Gradient steps of the grounder's own pretraining on the prefill's states, run once
-    /// before the first update (the MSAE's 5·10⁴ in the paper; 0 skips it; grounders without a
-    /// pretraining ignore it).
-    #[serde(default)]
-    pub grounder_pretrain_steps: usize,
-    /// The agent.
-    pub agent: AgentConfig,
-}
+mod config;
+mod eval;
+mod rundir;
 
-impl RunConfig {
-    /// A run of `preset` on `env` at `size`, with that size's loop defaults.
-    pub fn new(
-        env: &str,
-        env_options: EnvOptions,
-        preset: Preset,
-        size: Size,
-        seed: u64,
-        dinov2: Option<PathBuf>,
-    ) -> Result<Self> {
-        let spec = env_spec(env, &env_options)?;
-        let agent = preset.config(size, &spec, dinov2)?;
-        let paper = size == Size::Paper;
-        Ok(Self {
-            env: env.to_string(),
-            env_options,
-            preset,
-            size,
-            seed,
-            steps: if paper { 1_000_000 } else { 20_000 },
-            prefill: if paper { 50_000 } else { 1_000 },
-            env_steps_per_update: 4,
-            batch: if paper { 50 } else { 16 },
-            seq: if paper { 50 } else { 32 },
-            eval_every: if paper { 50_000 } else { 5_000 },
-            eval_episodes: 10,
-            checkpoint_every: if paper { 50_000 } else { 5_000 },
-            log_every: 25,
-            dfm_horizon: if paper { 1000 } else { 50 },
-            grounder_pretrain_steps: if paper { 50_000 } else { 500 },
-            agent,
-        })
-    }
-
-    /// Rejects nonsense before a run starts.
-    pub fn validate(&self) -> Result<()> {
-        self.agent.validate()?;
-        self.env_options
-            .validate()
-            .map_err(|e| TraitsError::external("env options", e))?;
-        if self.batch == 0
-            || self.seq < 2
-            || self.env_steps_per_update == 0
-            || self.eval_episodes == 0
-        {
-            return Err(TraitsError::invalid(
-                "run",
-                "batch ≥ 1, seq ≥ 2, env_steps_per_update ≥ 1 and eval_episodes ≥ 1 are required",
-            )
-            .into());
-        }
-        Ok(())
-    }
-
-    /// Applies `PATH=VALUE` overrides through the configuration's JSON form (`PATH` dotted,
-    /// `VALUE` JSON or a bare string), then validates: `agent.actor_critic.entropy=0.01`,
-    /// `batch=16`. An unknown path is an error.
-    pub fn with_overrides(self, sets: &[String]) -> Result<Self> {
-        if sets.is_empty() {
-            return Ok(self);
-        }
-        let bad = |s: &str, why: String| -> Error {
-            TraitsError::invalid(format!("--set {s}"), why).into()
-        };
-        let mut v = serde_json::to_value(&self).map_err(|e| TraitsError::external("config", e))?;
-        for s in sets {
-            let (path, value) = s
-                .split_once('=')
-                .ok_or_else(|| bad(s, "expected PATH=VALUE".into()))?;
-            let value: serde_json::Value = serde_json::from_str(value)
-                .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
-            let mut at = &mut v;
-            for key in path.split('.') {
-                at = at
-                    .get_mut(key)
-                    .ok_or_else(|| bad(s, format!("no field `{key}` in the run configuration")))?;
-            }
-            *at = value;
-        }
-        let cfg: RunConfig = serde_json::from_value(v).map_err(|e| {
-            TraitsError::invalid("--set", format!("the overridden configuration: {e}"))
-        })?;
-        cfg.validate()?;
-        Ok(cfg)
-    }
-
-    fn task_ids(&self) -> Result<Vec<String>> {
-        task_ids(&self.env)
-    }
-}
-
-fn task_ids(env: &str) -> Result<Vec<String>> {
-    Ok(match env.strip_prefix("suite:") {
-        Some(name) => {
-            girl_envs::suite(name)
-                .map_err(|e| TraitsError::external("suite", e))?
-                .tasks
-        }
-        None => vec![env.to_string()],
-    })
-}
-
-fn make_env(id: &str, opts: &EnvOptions) -> Result<Box<dyn Env>> {
-    girl_envs::make(id, opts).map_err(|e| TraitsError::external(format!("env {id}"), e).into())
-}
-
-/// What the presets need to know about an env (or suite), read from its spaces.
-pub fn env_spec(env: &str, opts: &EnvOptions) -> Result<EnvSpec> {
-    let ids = task_ids(env)?;
-    let e = make_env(&ids[0], opts)?;
-    let obs = e.observation_space();
-    if let Some(p) = obs.pixels {
-        if p.height != p.width {
-            return Err(TraitsError::invalid(
-                "pixels",
-                format!(
-                    "the world model needs square frames, got {}×{}",
-                    p.height, p.width
-                ),
-            )
-            .into());
-        }
-    }
-    Ok(EnvSpec {
-        state_dim: obs.state.as_ref().map(|s| s.dim()),
-        pixels: obs.pixels.map(|p| p.height),
-        action_dim: e.action_space().dim(),
-        tasks: ids.len(),
-    })
-}
+use config::make_env;
+pub use config::{env_spec, RunConfig};
+pub use eval::EvalReport;
+use rundir::{append_metrics, record, truncate_metrics};
 
 /// The counters and RNG streams of a run, saved with each checkpoint.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -437,77 +265,20 @@ impl Trainer {
         &mut self.agent
     }
 
-    /// The grounder's pretraining on the replays' state episodes (once, before the first
-    /// update); its first and last logged losses go to `metrics.jsonl` as a `pretrain` line.
-    fn pretrain_grounder(&mut self) -> Result<()> {
-        if self.cfg.grounder_pretrain_steps == 0 {
-            return Ok(());
-        }
-        let episodes: Vec<Vec<Vec<f32>>> = self
-            .replays
-            .iter()
-            .flat_map(Replay::state_episodes)
-            .collect();
-        let started = Instant::now();
-        if let Some(losses) = self
-            .agent
-            .pretrain_grounder(episodes, self.cfg.grounder_pretrain_steps)?
-        {
-            let mut m = Metrics::new();
-            m.insert("steps".into(), self.cfg.grounder_pretrain_steps as f64);
-            if let (Some(first), Some(last)) = (losses.first(), losses.last()) {
-                m.insert("loss_first".into(), f64::from(*first));
-                m.insert("loss_last".into(), f64::from(*last));
-            }
-            m.insert("pretrain_s".into(), started.elapsed().as_secs_f64());
-            self.log("pretrain", m)?;
-        }
-        Ok(())
-    }
-
-    fn log(&self, kind: &str, mut m: Metrics) -> Result<()> {
-        m.insert("env_step".into(), self.state.env_step as f64);
-        m.insert("updates".into(), self.state.updates as f64);
-        let wall = self.started.elapsed().as_secs_f64();
-        m.insert("wall_s".into(), wall);
-        m.insert(
-            "steps_per_s".into(),
-            (self.state.env_step - self.start_step) as f64 / wall.max(1e-9),
-        );
-        let line = serde_json::json!({ "kind": kind, "metrics": m });
-        let path = self.dir.join("metrics.jsonl");
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)
-            .map_err(|e| Error::io(&path, e))?;
-        writeln!(f, "{line}").map_err(|e| Error::io(&path, e))?;
-        Ok(())
+    /// Appends a metrics line of `kind`, stamped with the run's counters and speed.
+    fn log(&self, kind: &str, m: Metrics) -> Result<()> {
+        log_line(
+            &self.dir,
+            &self.state,
+            self.started,
+            self.start_step,
+            kind,
+            m,
+        )
     }
 
     fn episode_seed(&self, episode: u64) -> u64 {
         self.cfg.seed.wrapping_mul(1_000_003).wrapping_add(episode)
-    }
-
-    fn sample(&mut self) -> Result<Batch> {
-        let tasks = self.replays.len();
-        let mut parts = Vec::with_capacity(tasks);
-        for (t, r) in self.replays.iter().enumerate() {
-            let n = self.cfg.batch / tasks + usize::from(t < self.cfg.batch % tasks);
-            if n > 0 {
-                parts.push(r.sample_with_history(
-                    n,
-                    self.cfg.seq,
-                    self.agent.history_rows(),
-                    self.sample_noise.rng(),
-                )?);
-            }
-        }
-        Batch::concat(parts)
-    }
-
-    fn ready(&self) -> bool {
-        self.replays.iter().all(|r| r.len() >= self.cfg.seq)
     }
 
     /// Trains until `steps` env steps (then the end of that episode), evaluating and
@@ -557,300 +328,82 @@ impl Trainer {
         })
     }
 
-    fn push(
-        &mut self,
-        task: usize,
-        obs: &Observation,
-        action: &[f32],
-        reward: f64,
-        first: bool,
-        terminal: bool,
-    ) -> Result<()> {
-        let features = self.features_of(obs)?;
-        self.replays[task].push(&record(
-            task,
-            obs,
-            features.as_deref(),
-            action,
-            reward,
-            first,
-            terminal,
-        ))
-    }
-
-    /// The grounder's cacheable features of one observation when the replay stores them:
-    /// zeros once the grounder no longer reads them (a retired teacher).
-    fn features_of(&self, obs: &Observation) -> Result<Option<Vec<f32>>> {
-        let layout = self.agent.layout();
-        if layout.feature_dim == 0 {
-            return Ok(None);
-        }
-        let g = self.agent.grounder();
-        if g.feature_dim() != Some(layout.feature_dim) {
-            return Ok(Some(vec![0.0; layout.feature_dim]));
-        }
-        let o = crate::batch::single(obs, layout, &Device::Cpu)?;
-        let flat = |t: Option<Tensor>| -> Result<Option<Tensor>> {
-            Ok(match t {
-                Some(t) => {
-                    let dims = t.dims()[1..].to_vec();
-                    Some(t.reshape(dims)?)
-                }
-                None => None,
-            })
-        };
-        let batch = ObsBatch {
-            pixels: flat(o.pixels)?,
-            state: flat(o.state)?,
-            ..ObsBatch::default()
-        };
-        // the replay's push checks the row's length against the layout
-        Ok(Some(g.features(&batch)?.flatten_all()?.to_vec1::<f32>()?))
-    }
-
     fn train_episode(&mut self, bar: &indicatif::ProgressBar) -> Result<f64> {
-        let tasks = self.envs.len();
-        let task = (self.state.episodes % tasks as u64) as usize;
+        let task = (self.state.episodes % self.envs.len() as u64) as usize;
         let seed = self.episode_seed(self.state.episodes);
-        let (mut obs, _) = self.envs[task].reset(Some(seed))?;
-        let adim = self.agent.layout().action_dim;
-        self.push(task, &obs, &vec![0.0; adim], 0.0, true, false)?;
-        let mut act_state = self.agent.act_state()?;
-        let (mut first, mut ret) = (true, 0.0);
-        loop {
-            let action = if self.state.env_step < self.cfg.prefill {
-                self.envs[task]
-                    .action_space()
-                    .sample(self.action_noise.rng())
-            } else {
-                self.agent.act(&mut act_state, &obs, first, task, true)?
-            };
-            first = false;
-            let step = self.envs[task].step(&action)?;
-            self.state.env_step += 1;
-            ret += step.reward;
-            self.push(
-                task,
-                &step.obs,
-                &action,
-                step.reward,
-                false,
-                step.terminated,
-            )?;
-            if self.state.env_step >= self.cfg.prefill
-                && self.state.env_step % self.cfg.env_steps_per_update == 0
-                && self.ready()
-            {
-                if self.agent.wants_state_norm() {
-                    let replays: Vec<&Replay> = self.replays.iter().collect();
-                    self.agent.set_state_norm(StateNorm::fit(&replays))?;
-                }
-                // pretraining belongs to the run's first update; a run resumed after it has
-                // updated does not repeat it
-                if self.state.updates == 0 {
-                    self.pretrain_grounder()?;
-                }
-                let batch = self.sample()?;
-                let m = self.agent.update(&batch, self.state.env_step)?;
-                self.state.updates += 1;
-                if self.state.updates % self.cfg.log_every.max(1) == 0 {
-                    self.log("train", m)?;
-                }
-            }
-            if self.state.env_step % 256 == 0 {
-                bar.set_position(self.state.env_step);
-            }
-            if step.done() {
-                break;
-            }
-            obs = step.obs;
-        }
-        self.state.episodes += 1;
-        let mut m = Metrics::new();
-        m.insert("return".into(), ret);
-        m.insert("task".into(), task as f64);
-        self.log("episode", m)?;
-        Ok(ret)
-    }
-
-    /// Runs `episodes` evaluation episodes per task with the policy's mode, and DFM on the
-    /// first episode of each task (held out: never in the replay).
-    pub fn evaluate(&mut self, episodes: usize) -> Result<Metrics> {
-        let saved = self.agent.noise_states();
-        let m = self.evaluate_inner(episodes);
-        self.agent.restore_noise(&saved);
-        m
-    }
-
-    fn evaluate_inner(&mut self, episodes: usize) -> Result<Metrics> {
-        let tasks = self.envs.len();
-        let mut m = Metrics::new();
-        let (mut sum, mut succ, mut succ_n, mut dfm_sum, mut dfm_n) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for task in 0..tasks {
-            let (mut task_ret, mut task_succ, mut task_succ_n) = (0.0, 0.0, 0.0);
-            for ep in 0..episodes {
-                let (held, ret, success) = self.held_out_episode(task, task * episodes + ep)?;
-                sum += ret;
-                task_ret += ret;
-                if let Some(s) = success {
-                    succ += f64::from(u8::from(s));
-                    succ_n += 1.0;
-                    task_succ += f64::from(u8::from(s));
-                    task_succ_n += 1.0;
-                }
-                m.insert(format!("return_task{task}_ep{ep}"), ret);
-                if ep == 0 {
-                    if let Some(d) = self.held_out_dfm(&held, task, self.cfg.dfm_horizon)? {
-                        dfm_sum += d.dfm;
-                        dfm_n += 1.0;
+        let Trainer {
+            dir,
+            cfg,
+            envs,
+            agent,
+            replays,
+            state,
+            action_noise,
+            sample_noise,
+            started,
+            start_step,
+            ..
+        } = self;
+        let log = |state: &LoopState, kind: &str, m: Metrics| {
+            log_line(dir, state, *started, *start_step, kind, m)
+        };
+        let outcome = run_episode(
+            &mut *envs[task],
+            agent,
+            task,
+            seed,
+            action_noise.rng(),
+            |agent, t| {
+                let f = agent.replay_features(t.obs)?;
+                let row = record(
+                    task,
+                    t.obs,
+                    f.as_deref(),
+                    t.action,
+                    t.reward,
+                    t.first,
+                    t.terminal,
+                );
+                replays[task].push(&row)?;
+                if !t.first {
+                    state.env_step += 1;
+                    let due = state.env_step >= cfg.prefill
+                        && state.env_step % cfg.env_steps_per_update == 0
+                        && replays.iter().all(|r| r.len() >= cfg.seq);
+                    if due {
+                        // pretraining belongs to the run's first update; a run resumed after
+                        // it has updated does not repeat it
+                        let t0 = Instant::now();
+                        let steps = cfg.grounder_pretrain_steps;
+                        if let Some(losses) =
+                            agent.prepare_update(replays, state.updates == 0, steps)?
+                        {
+                            log(state, "pretrain", pretrain_metrics(steps, &losses, t0))?;
+                        }
+                        let batch = sample(replays, cfg, agent.history_rows(), sample_noise)?;
+                        let m = agent.update(&batch, state.env_step)?;
+                        state.updates += 1;
+                        if state.updates % cfg.log_every.max(1) == 0 {
+                            log(state, "train", m)?;
+                        }
+                    }
+                    if state.env_step % 256 == 0 {
+                        bar.set_position(state.env_step);
                     }
                 }
-            }
-            m.insert(format!("return_task{task}"), task_ret / episodes as f64);
-            if task_succ_n > 0.0 {
-                m.insert(format!("success_task{task}"), task_succ / task_succ_n);
-            }
-        }
-        m.insert("eval_return".into(), sum / (tasks * episodes) as f64);
-        if succ_n > 0.0 {
-            m.insert("success_rate".into(), succ / succ_n);
-        }
-        if dfm_n > 0.0 {
-            m.insert("dfm".into(), dfm_sum / dfm_n);
-        }
-        Ok(m)
-    }
-
-    /// Evaluation episode `index` of `task` with the policy's mode, held out (never in the
-    /// training replay): the episode as a replay of its own, its return and, when the env
-    /// reports one, whether it succeeded at any step.
-    fn held_out_episode(
-        &mut self,
-        task: usize,
-        index: usize,
-    ) -> Result<(Replay, f64, Option<bool>)> {
-        let seed = self.episode_seed(u64::MAX / 2 + index as u64);
-        let (mut obs, _) = self.envs[task].reset(Some(seed))?;
-        let mut st = self.agent.act_state()?;
-        let (mut first, mut ret, mut success) = (true, 0.0, None);
-        let layout = *self.agent.layout();
-        let mut held = Replay::new(
-            layout,
-            crate::replay::ReplayConfig {
-                capacity: 100_000,
-                chunk_steps: 4096,
-                memory_budget: None,
+                Ok(if state.env_step < cfg.prefill {
+                    PolicyMode::Random
+                } else {
+                    PolicyMode::Explore
+                })
             },
         )?;
-        let f = self.features_of(&obs)?;
-        held.push(&record(
-            task,
-            &obs,
-            f.as_deref(),
-            &vec![0.0; layout.action_dim],
-            0.0,
-            true,
-            false,
-        ))?;
-        loop {
-            let a = self.agent.act(&mut st, &obs, first, task, false)?;
-            first = false;
-            let s = self.envs[task].step(&a)?;
-            ret += s.reward;
-            if let Some(x) = s.info.success {
-                success = Some(success.unwrap_or(false) || x);
-            }
-            let f = self.features_of(&s.obs)?;
-            held.push(&record(
-                task,
-                &s.obs,
-                f.as_deref(),
-                &a,
-                s.reward,
-                false,
-                s.terminated,
-            ))?;
-            if s.done() {
-                break;
-            }
-            obs = s.obs;
-        }
-        Ok((held, ret, success))
-    }
-
-    /// DFM on `episodes` held-out episodes per task, at every horizon in `horizons` (each
-    /// capped by the episode's length after the 5-step prefix): `DFM(L)` averaged over
-    /// episodes and tasks, by L. The per-step KLs of one open-loop roll to the longest horizon
-    /// give every shorter `DFM(L)` (eq:dfm is a running mean). Training state is untouched.
-    pub fn dfm_curve(
-        &mut self,
-        horizons: &[usize],
-        episodes: usize,
-    ) -> Result<std::collections::BTreeMap<usize, f64>> {
-        let longest = horizons.iter().copied().max().unwrap_or(0);
-        if longest == 0 || episodes == 0 {
-            return Err(TraitsError::invalid(
-                "dfm_curve",
-                "needs a horizon ≥ 1 and at least one episode",
-            )
-            .into());
-        }
-        let saved = self.agent.noise_states();
-        let out = (|| {
-            let mut sums: std::collections::BTreeMap<usize, (f64, f64)> = Default::default();
-            for task in 0..self.envs.len() {
-                for ep in 0..episodes {
-                    let (held, _, _) = self.held_out_episode(task, task * episodes + ep)?;
-                    let Some(d) = self.held_out_dfm(&held, task, longest)? else {
-                        continue;
-                    };
-                    for &l in horizons {
-                        let l = l.min(d.per_step.len());
-                        if l == 0 {
-                            continue;
-                        }
-                        let v = d.per_step[..l].iter().sum::<f64>() / l as f64;
-                        let e = sums.entry(l).or_insert((0.0, 0.0));
-                        e.0 += v;
-                        e.1 += 1.0;
-                    }
-                }
-            }
-            Ok(sums.into_iter().map(|(l, (s, n))| (l, s / n)).collect())
-        })();
-        self.agent.restore_noise(&saved);
-        out
-    }
-
-    /// The open-loop drift on one held-out episode, L = min(horizon, length − prefix).
-    fn held_out_dfm(
-        &mut self,
-        held: &Replay,
-        task: usize,
-        horizon: usize,
-    ) -> Result<Option<girl_rssm::Dfm>> {
-        let len = held.len();
-        let prefix = 5usize;
-        if len < prefix + 2 {
-            return Ok(None);
-        }
-        let horizon = horizon.min(len - prefix);
-        // a fixed stream: measuring DFM must not move the training RNGs
-        let mut rng = Noise::new(task as u64);
-        let mut b = held.window(0, len)?;
-        if let Some(n) = self.agent.state_norm() {
-            n.apply(&mut b.states);
-        }
-        let dev = Device::Cpu;
-        let layout = *self.agent.layout();
-        let obs = observations(&b, &layout, &dev)?;
-        let c = crate::batch::ground(self.agent.grounder(), &b, &obs, &layout, &dev)?.detach();
-        let seq = sequence_batch(&b, &layout, obs, c, self.envs.len() > 1, &dev)?;
-        Ok(Some(
-            self.agent
-                .world_model()
-                .dfm(&seq, prefix, horizon, &mut rng)?,
-        ))
+        self.state.episodes += 1;
+        let mut m = Metrics::new();
+        m.insert("return".into(), outcome.ret);
+        m.insert("task".into(), task as f64);
+        self.log("episode", m)?;
+        Ok(outcome.ret)
     }
 
     fn checkpoint(&mut self) -> Result<()> {
@@ -885,46 +438,49 @@ impl Trainer {
     }
 }
 
-/// The replay row of an env observation, with the grounder's cached features when the
-/// replay stores them.
-fn record<'a>(
-    task: usize,
-    obs: &'a Observation,
-    features: Option<&'a [f32]>,
-    action: &'a [f32],
-    reward: f64,
-    first: bool,
-    terminal: bool,
-) -> StepRecord<'a> {
-    StepRecord {
-        state: obs.state.as_deref(),
-        pixels: obs.pixels.as_ref().map(|p| p.data.as_slice()),
-        action,
-        reward: reward as f32,
-        is_first: first,
-        is_terminal: terminal,
-        task: task as u32,
-        features,
+/// One batch for an update: the sequences split over the tasks' replays as evenly as the batch
+/// allows (the first tasks take the remainder), each with the agent's history rows.
+fn sample(replays: &[Replay], cfg: &RunConfig, history: usize, noise: &mut Noise) -> Result<Batch> {
+    let tasks = replays.len();
+    let mut parts = Vec::with_capacity(tasks);
+    for (t, r) in replays.iter().enumerate() {
+        let n = cfg.batch / tasks + usize::from(t < cfg.batch % tasks);
+        if n > 0 {
+            parts.push(r.sample_with_history(n, cfg.seq, history, noise.rng())?);
+        }
     }
+    Batch::concat(parts)
 }
 
-/// Drops metric lines logged after `env_step` (they are replayed by the resumed run).
-fn truncate_metrics(path: &Path, env_step: u64) -> Result<()> {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(());
-    };
-    let kept: Vec<&str> = text
-        .lines()
-        .filter(|l| {
-            serde_json::from_str::<serde_json::Value>(l)
-                .ok()
-                .and_then(|v| v["metrics"]["env_step"].as_f64())
-                .is_some_and(|s| s <= env_step as f64)
-        })
-        .collect();
-    let mut out = kept.join("\n");
-    if !out.is_empty() {
-        out.push('\n');
+/// The `pretrain` line: steps, first and last logged loss, wall time.
+fn pretrain_metrics(steps: usize, losses: &[f32], started: Instant) -> Metrics {
+    let mut m = Metrics::new();
+    m.insert("steps".into(), steps as f64);
+    if let (Some(first), Some(last)) = (losses.first(), losses.last()) {
+        m.insert("loss_first".into(), f64::from(*first));
+        m.insert("loss_last".into(), f64::from(*last));
     }
-    atomic_write(path, out.as_bytes())
+    m.insert("pretrain_s".into(), started.elapsed().as_secs_f64());
+    m
+}
+
+/// Appends a metrics line to the run directory's `metrics.jsonl`, stamped with the env step,
+/// the updates, the wall time and the env steps per second since the run (or resume) started.
+fn log_line(
+    dir: &Path,
+    state: &LoopState,
+    started: Instant,
+    start_step: u64,
+    kind: &str,
+    mut m: Metrics,
+) -> Result<()> {
+    m.insert("env_step".into(), state.env_step as f64);
+    m.insert("updates".into(), state.updates as f64);
+    let wall = started.elapsed().as_secs_f64();
+    m.insert("wall_s".into(), wall);
+    m.insert(
+        "steps_per_s".into(),
+        (state.env_step - start_step) as f64 / wall.max(1e-9),
+    );
+    append_metrics(&dir.join("metrics.jsonl"), kind, &m)
 }

@@ -1,0 +1,141 @@
+use super::*;
+use crate::simd::Kernel;
+
+/// Strided GEMM views: a column block times a transpose, and out-of-bounds operands are
+/// an error.
+#[test]
+fn gemm_reads_strided_views_and_checks_bounds() {
+    // a = [[1, 2, 9], [3, 4, 9]] read as its first two columns, times [[1, 1], [0, 1]]ᵀ
+    let a = [1.0, 2.0, 9.0, 3.0, 4.0, 9.0];
+    let b = [1.0, 1.0, 0.0, 1.0];
+    let mut c = [0.0f32; 4];
+    let (lhs, rhs) = (MatRef::strided(&a, 2, 2, 3), MatRef::dense(&b, 2, 2).t());
+    gemm(&mut c[..], lhs, rhs, Mode::Set, Threads::Pool).unwrap();
+    assert_eq!(c, [3.0, 2.0, 7.0, 4.0]);
+    gemm(&mut c[..], lhs, rhs, Mode::Add, Threads::Caller).unwrap();
+    assert_eq!(c, [6.0, 4.0, 14.0, 8.0]);
+    gemm(&mut c[..], lhs, rhs, Mode::Scaled(2.0), Threads::Halves).unwrap();
+    assert_eq!(c, [6.0, 4.0, 14.0, 8.0]);
+    let short = MatRef::dense(&a[..5], 2, 3);
+    assert!(gemm(
+        &mut c[..],
+        short,
+        MatRef::dense(&b, 2, 2),
+        Mode::Set,
+        Threads::Caller
+    )
+    .is_err());
+    assert!(gemm(&mut c[..3], lhs, rhs, Mode::Set, Threads::Pool).is_err());
+    // into a column block of a wider matrix
+    let mut wide = [0.0f32; 6];
+    gemm(
+        Dst::strided(&mut wide[1..], 3),
+        lhs,
+        rhs,
+        Mode::Set,
+        Threads::Halves,
+    )
+    .unwrap();
+    assert_eq!(wide, [0.0, 3.0, 2.0, 0.0, 7.0, 4.0]);
+    assert!(gemm(
+        Dst::strided(&mut wide[2..], 3),
+        lhs,
+        rhs,
+        Mode::Set,
+        Threads::Caller
+    )
+    .is_err());
+}
+
+/// The packed kernel equals the `gemm` crate on every variant this CPU has, for widths
+/// that are not multiples of a panel, rows not multiples of the 4-row tile, and both write
+/// modes.
+#[test]
+fn packed_product_matches_gemm() {
+    for variant in Kernel::supported_kernels() {
+        packed_product_matches_gemm_on(variant);
+    }
+}
+
+fn packed_product_matches_gemm_on(variant: Kernel) {
+    let (mut same, mut total) = (0, 0);
+    for &(m, k, n) in &[(7, 13, 150), (50, 31, 64), (3, 5, 1), (5, 70, 200)] {
+        let x: Vec<f32> = (0..m * k)
+            .map(|i| ((i * 7) % 13) as f32 / 6.0 - 1.0)
+            .collect();
+        let w: Vec<f32> = (0..k * n)
+            .map(|i| ((i * 5) % 11) as f32 / 5.0 - 1.0)
+            .collect();
+        let wv = MatRef::dense(&w, k, n);
+        let packed = Packed::for_kernel(wv, variant);
+        for mode in [Mode::Set, Mode::Add] {
+            let init: Vec<f32> = (0..m * n).map(|i| (i % 3) as f32).collect();
+            let (mut a, mut b) = (init.clone(), init);
+            gemm(
+                &mut a,
+                MatRef::dense(&x, m, k),
+                &packed,
+                mode,
+                Threads::Halves,
+            )
+            .unwrap();
+            gemm(&mut b, MatRef::dense(&x, m, k), wv, mode, Threads::Pool).unwrap();
+            same += a
+                .iter()
+                .zip(&b)
+                .filter(|(p, q)| p.to_bits() == q.to_bits())
+                .count();
+            total += a.len();
+            for (p, q) in a.iter().zip(&b) {
+                assert!(
+                    (p - q).abs() < 1e-4 * (1.0 + q.abs()),
+                    "{variant}, {m}×{k}×{n}: {p} vs {q}"
+                );
+            }
+        }
+    }
+    // how often the packed kernel's rounding equals the `gemm` crate's (docs/benchmarks.md,
+    // "Kernel variants")
+    eprintln!("packed vs gemm [{variant}]: {same}/{total} values bit-equal");
+}
+
+/// Timing of the recurrence's largest product, packed against the `gemm` crate (run with
+/// `--ignored --nocapture`; not a timed test).
+#[test]
+#[ignore]
+fn packed_product_speed() {
+    let (m, k, n) = (50, 548, 1536);
+    let x = vec![0.5f32; m * k];
+    let w = vec![0.25f32; k * n];
+    let wv = MatRef::dense(&w, k, n);
+    let packed = Packed::new(wv);
+    let mut dst = vec![0.0f32; m * n];
+    let flops = 2.0 * (m * n * k) as f64 * 200.0;
+    for _ in 0..3 {
+        let t0 = std::time::Instant::now();
+        for _ in 0..200 {
+            gemm(
+                &mut dst,
+                MatRef::dense(&x, m, k),
+                &packed,
+                Mode::Add,
+                Threads::Halves,
+            )
+            .unwrap();
+        }
+        let packed_gf = flops / t0.elapsed().as_secs_f64() / 1e9;
+        let t0 = std::time::Instant::now();
+        for _ in 0..200 {
+            gemm(
+                &mut dst,
+                MatRef::dense(&x, m, k),
+                wv,
+                Mode::Add,
+                Threads::Halves,
+            )
+            .unwrap();
+        }
+        let split_gf = flops / t0.elapsed().as_secs_f64() / 1e9;
+        println!("packed {packed_gf:.0} GFLOP/s, gemm crate split {split_gf:.0} GFLOP/s");
+    }
+}

@@ -1,0 +1,224 @@
+//! Evaluation: held-out episodes with the actor's mode through the one episode driver, their
+//! metrics through an [`Evaluator`], and DFM on the held-out episodes. Nothing here touches the
+//! training replay or the training RNG streams.
+
+use std::collections::BTreeMap;
+
+use girl_traits::{ensure_finite, Episode, Error as TraitsError, Evaluator, Metrics};
+
+use super::rundir::record;
+use super::Trainer;
+use crate::episode::{run_episode, EpisodeOutcome, PolicyMode};
+use crate::replay::{Replay, ReplayConfig};
+use crate::Result;
+
+/// The evaluation metrics of a run's held-out episodes, given task-major with the same number
+/// per task: `return_task{t}_ep{e}`, `return_task{t}` (the task's mean), `success_task{t}` and
+/// `success_rate` (over the episodes whose env reports success) and `eval_return` (the mean
+/// over all episodes).
+#[derive(Clone, Copy, Debug)]
+pub struct EvalReport {
+    /// Episodes per task.
+    pub episodes_per_task: usize,
+}
+
+impl Evaluator for EvalReport {
+    type Input = [Episode];
+
+    fn evaluate(&self, episodes: &[Episode]) -> girl_traits::Result<Metrics> {
+        let per = self.episodes_per_task;
+        if per == 0 || episodes.is_empty() || episodes.len() % per != 0 {
+            return Err(TraitsError::invalid(
+                "evaluation episodes",
+                format!("{} episodes in tasks of {per}", episodes.len()),
+            ));
+        }
+        let mut m = Metrics::new();
+        let (mut sum, mut succ, mut succ_n) = (0.0, 0.0, 0.0);
+        for (task, eps) in episodes.chunks(per).enumerate() {
+            let (mut task_ret, mut task_succ, mut task_succ_n) = (0.0, 0.0, 0.0);
+            for (ep, e) in eps.iter().enumerate() {
+                let ret = ensure_finite("episode return", e.ret)?;
+                sum += ret;
+                task_ret += ret;
+                if let Some(s) = e.success {
+                    succ += f64::from(u8::from(s));
+                    succ_n += 1.0;
+                    task_succ += f64::from(u8::from(s));
+                    task_succ_n += 1.0;
+                }
+                m.insert(format!("return_task{task}_ep{ep}"), ret);
+            }
+            m.insert(format!("return_task{task}"), task_ret / per as f64);
+            if task_succ_n > 0.0 {
+                m.insert(format!("success_task{task}"), task_succ / task_succ_n);
+            }
+        }
+        m.insert("eval_return".into(), sum / episodes.len() as f64);
+        if succ_n > 0.0 {
+            m.insert("success_rate".into(), succ / succ_n);
+        }
+        Ok(m)
+    }
+}
+
+impl Trainer {
+    /// Runs `episodes` evaluation episodes per task with the policy's mode, and DFM on the
+    /// first episode of each task (held out: never in the replay).
+    pub fn evaluate(&mut self, episodes: usize) -> Result<Metrics> {
+        let saved = self.agent.noise_states();
+        let m = self.evaluate_inner(episodes);
+        self.agent.restore_noise(&saved);
+        m
+    }
+
+    fn evaluate_inner(&mut self, episodes: usize) -> Result<Metrics> {
+        let tasks = self.envs.len();
+        let (mut played, mut dfm_sum, mut dfm_n) = (Vec::new(), 0.0, 0.0);
+        for task in 0..tasks {
+            for ep in 0..episodes {
+                let (held, outcome) = self.held_out_episode(task, task * episodes + ep)?;
+                played.push(outcome.episode(task));
+                if ep == 0 {
+                    if let Some(d) = self.agent.replay_dfm(&held, task, self.cfg.dfm_horizon)? {
+                        dfm_sum += d.dfm;
+                        dfm_n += 1.0;
+                    }
+                }
+            }
+        }
+        let report = EvalReport {
+            episodes_per_task: episodes,
+        };
+        let mut m = report.evaluate(&played)?;
+        if dfm_n > 0.0 {
+            m.insert("dfm".into(), dfm_sum / dfm_n);
+        }
+        Ok(m)
+    }
+
+    /// Evaluation episode `index` of `task` with the policy's mode, held out (never in the
+    /// training replay): the episode as a replay of its own, and its outcome.
+    fn held_out_episode(&mut self, task: usize, index: usize) -> Result<(Replay, EpisodeOutcome)> {
+        let seed = self.episode_seed(u64::MAX / 2 + index as u64);
+        let layout = *self.agent.layout();
+        let mut held = Replay::new(
+            layout,
+            ReplayConfig {
+                capacity: 100_000,
+                chunk_steps: 4096,
+                memory_budget: None,
+            },
+        )?;
+        let env = &mut *self.envs[task];
+        let outcome = run_episode(
+            env,
+            &mut self.agent,
+            task,
+            seed,
+            self.action_noise.rng(),
+            |agent, t| {
+                let f = agent.replay_features(t.obs)?;
+                let row = record(
+                    task,
+                    t.obs,
+                    f.as_deref(),
+                    t.action,
+                    t.reward,
+                    t.first,
+                    t.terminal,
+                );
+                held.push(&row)?;
+                Ok(PolicyMode::Greedy)
+            },
+        )?;
+        Ok((held, outcome))
+    }
+
+    /// DFM on `episodes` held-out episodes per task, at every horizon in `horizons` (each
+    /// capped by the episode's length after the 5-step prefix): `DFM(L)` averaged over
+    /// episodes and tasks, by L. The per-step KLs of one open-loop roll to the longest horizon
+    /// give every shorter `DFM(L)` (eq:dfm is a running mean). Training state is untouched.
+    pub fn dfm_curve(
+        &mut self,
+        horizons: &[usize],
+        episodes: usize,
+    ) -> Result<BTreeMap<usize, f64>> {
+        let longest = horizons.iter().copied().max().unwrap_or(0);
+        if longest == 0 || episodes == 0 {
+            return Err(TraitsError::invalid(
+                "dfm_curve",
+                "needs a horizon ≥ 1 and at least one episode",
+            )
+            .into());
+        }
+        let saved = self.agent.noise_states();
+        let out = (|| {
+            let mut sums: BTreeMap<usize, (f64, f64)> = BTreeMap::new();
+            for task in 0..self.envs.len() {
+                for ep in 0..episodes {
+                    let (held, _) = self.held_out_episode(task, task * episodes + ep)?;
+                    let Some(d) = self.agent.replay_dfm(&held, task, longest)? else {
+                        continue;
+                    };
+                    for &l in horizons {
+                        let l = l.min(d.per_step.len());
+                        if l == 0 {
+                            continue;
+                        }
+                        let v = d.per_step[..l].iter().sum::<f64>() / l as f64;
+                        let e = sums.entry(l).or_insert((0.0, 0.0));
+                        e.0 += v;
+                        e.1 += 1.0;
+                    }
+                }
+            }
+            Ok(sums.into_iter().map(|(l, (s, n))| (l, s / n)).collect())
+        })();
+        self.agent.restore_noise(&saved);
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ep(ret: f64, success: Option<bool>) -> Episode {
+        Episode {
+            ret,
+            length: 10,
+            success,
+            task: None,
+        }
+    }
+
+    /// Means per task and overall, success over the episodes that report it, and the errors.
+    #[test]
+    fn the_report_averages_per_task_and_overall() {
+        let eps = [
+            ep(1.0, Some(true)),
+            ep(3.0, Some(false)),
+            ep(5.0, None),
+            ep(7.0, Some(true)),
+        ];
+        let m = EvalReport {
+            episodes_per_task: 2,
+        }
+        .evaluate(&eps)
+        .unwrap();
+        assert_eq!(m["return_task0"], 2.0);
+        assert_eq!(m["return_task1"], 6.0);
+        assert_eq!(m["return_task1_ep0"], 5.0);
+        assert_eq!(m["eval_return"], 4.0);
+        assert_eq!(m["success_task0"], 0.5);
+        assert_eq!(m["success_task1"], 1.0);
+        assert!((m["success_rate"] - 2.0 / 3.0).abs() < 1e-12);
+        let three = EvalReport {
+            episodes_per_task: 3,
+        };
+        assert!(three.evaluate(&eps).is_err());
+        let nan = [ep(f64::NAN, None), ep(1.0, None), ep(1.0, None)];
+        assert!(three.evaluate(&nan).is_err());
+    }
+}

@@ -1,0 +1,67 @@
+//! The run directory's files: replay rows from env observations, and `metrics.jsonl`, one JSON
+//! line per event (appended; cut back to a checkpoint's step on resume).
+
+use std::io::Write;
+use std::path::Path;
+
+use girl_traits::{Metrics, Observation};
+
+use crate::fsio::atomic_write;
+use crate::replay::StepRecord;
+use crate::{Error, Result};
+
+/// Appends one `{"kind": kind, "metrics": m}` line to the metrics file at `path`.
+pub(super) fn append_metrics(path: &Path, kind: &str, m: &Metrics) -> Result<()> {
+    let line = serde_json::json!({ "kind": kind, "metrics": m });
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(|e| Error::io(path, e))?;
+    writeln!(f, "{line}").map_err(|e| Error::io(path, e))?;
+    Ok(())
+}
+
+/// The replay row of an env observation, with the grounder's cached features when the
+/// replay stores them.
+pub(super) fn record<'a>(
+    task: usize,
+    obs: &'a Observation,
+    features: Option<&'a [f32]>,
+    action: &'a [f32],
+    reward: f64,
+    first: bool,
+    terminal: bool,
+) -> StepRecord<'a> {
+    StepRecord {
+        state: obs.state.as_deref(),
+        pixels: obs.pixels.as_ref().map(|p| p.data.as_slice()),
+        action,
+        reward: reward as f32,
+        is_first: first,
+        is_terminal: terminal,
+        task: task as u32,
+        features,
+    }
+}
+
+/// Drops metric lines logged after `env_step` (they are replayed by the resumed run).
+pub(super) fn truncate_metrics(path: &Path, env_step: u64) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .and_then(|v| v["metrics"]["env_step"].as_f64())
+                .is_some_and(|s| s <= env_step as f64)
+        })
+        .collect();
+    let mut out = kept.join("\n");
+    if !out.is_empty() {
+        out.push('\n');
+    }
+    atomic_write(path, out.as_bytes())
+}
