@@ -12,7 +12,9 @@
 
 use std::path::PathBuf;
 
-use girl::grid::{GridArgs, GridDefaults, ObsFlag};
+mod common;
+
+use common::{GridArgs, GridDefaults, ObsFlag};
 use girl::presets::Preset;
 
 fn main() -> anyhow::Result<()> {

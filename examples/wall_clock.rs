@@ -30,7 +30,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use girl::grid::ObsFlag;
+mod common;
+
+use common::ObsFlag;
 use girl::presets::{Preset, Size};
 use girl::trainer::{RunConfig, Trainer};
 use girl_envs::EnvOptions;

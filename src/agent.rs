@@ -14,7 +14,7 @@ use girl_traits::{
 use girl_trust::{PerTask, Region};
 use serde::{Deserialize, Serialize};
 
-use crate::actor_critic::{ActorCritic, Imagined};
+use crate::actor_critic::{ActorCritic, Trajectory};
 use crate::batch::{grounder_batch, observations, sequence_batch, single};
 use crate::normalise::StateNorm;
 use crate::replay::{Batch, StepLayout};
@@ -364,7 +364,7 @@ impl Agent {
         let rewards = (reward + (bonus.detach() * self.cfg.intrinsic)?)?
             .t()?
             .contiguous()?;
-        let traj = Imagined {
+        let traj = Trajectory {
             feats: feat.transpose(0, 1)?.contiguous()?,
             rewards,
             continues: cont.t()?.contiguous()?,

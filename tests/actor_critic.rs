@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 
 use candle_core::{DType, Device, Tensor};
-use girl::actor_critic::{ActorCritic, ActorCriticConfig, Imagined};
+use girl::actor_critic::{ActorCritic, ActorCriticConfig, Trajectory};
 use girl_traits::Noise;
 
 const H: usize = 5;
@@ -16,7 +16,7 @@ fn rollout(
     goal: &Tensor,
     tasks: Option<&Tensor>,
     noise: &mut Noise,
-) -> Imagined {
+) -> Trajectory {
     let mut s = s0.clone();
     let (mut feats, mut rewards, mut ents) = (vec![s.clone()], vec![], vec![]);
     for _ in 0..H {
@@ -36,7 +36,7 @@ fn rollout(
         feats.push(s.clone());
     }
     let rewards = Tensor::stack(&rewards, 0).unwrap();
-    Imagined {
+    Trajectory {
         feats: Tensor::stack(&feats, 0).unwrap(),
         continues: rewards.ones_like().unwrap(),
         rewards,

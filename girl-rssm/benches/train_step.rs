@@ -16,7 +16,7 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
 use girl_rssm::{
-    flops, ObsConfig, Observations, Rssm, RssmConfig, SequenceBatch, TrainConfig, Trainer,
+    flops, ModelTrainer, ObsConfig, Observations, Rssm, RssmConfig, SequenceBatch, TrainConfig,
 };
 use girl_traits::Noise;
 
@@ -178,7 +178,7 @@ fn main() {
         let cfg = RssmConfig::paper(obs, ACTION_DIM);
         let model = Rssm::new(cfg.clone(), &Device::Cpu, 0).unwrap();
         let data = batch(&cfg);
-        let mut trainer = Trainer::new(&model, TrainConfig::default()).unwrap();
+        let mut trainer = ModelTrainer::new(&model, TrainConfig::default()).unwrap();
         let mut noise = Noise::new(2);
         trainer.step(&model, &data, &(), 0, &mut noise).unwrap();
         let fl = flops::train_step_flops(&cfg, B, T);

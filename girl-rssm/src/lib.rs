@@ -9,13 +9,13 @@
 //!   heads; the semantic head `Ψ(h) → ĉ` and the projector `f_ψ(z)`.
 //! * [`Rssm::loss`] — eq:full with β from a [`girl_traits::TrustRegion`]: every term, and the
 //!   batch's Δ_t, EIG_t, RPL_t as [`girl_traits::DriftStats`] (Δ_t is the mean over members of
-//!   `KL(q ‖ p_k)`, see `girl_traits::drift`). [`Trainer`] does one Adam step.
+//!   `KL(q ‖ p_k)`, see `girl_traits::drift`). [`ModelTrainer`] does one Adam step.
 //! * [`Rssm::observe`], [`Rssm::imagine`], [`Rssm::open_loop`], [`Rssm::dfm`] (eq:dfm).
 //! * [`Rssm::save`] / [`Rssm::load`] — safetensors, atomic writes, strict loads.
 //!
 //! ```
 //! use candle_core::{Device, Tensor};
-//! use girl_rssm::{ObsConfig, Rssm, RssmConfig, SequenceBatch, Observations, Trainer, TrainConfig};
+//! use girl_rssm::{ObsConfig, Rssm, RssmConfig, SequenceBatch, Observations, ModelTrainer, TrainConfig};
 //! use girl_traits::Noise;
 //! let cfg = RssmConfig::small(ObsConfig::state(3), 2);
 //! let model = Rssm::new(cfg.clone(), &Device::Cpu, 0)?;
@@ -30,7 +30,7 @@
 //!     grounding: Tensor::zeros((b, t, cfg.grounding_dim), candle_core::DType::F32, &dev)?,
 //!     tasks: None,
 //! };
-//! let mut trainer = Trainer::new(&model, TrainConfig::default())?;
+//! let mut trainer = ModelTrainer::new(&model, TrainConfig::default())?;
 //! let out = trainer.step(&model, &batch, &(), 0, &mut Noise::new(1))?;
 //! assert!(out.metrics.total.is_finite() && out.stats.drift >= 0.0);
 //! # Ok::<(), girl_rssm::Error>(())
@@ -55,4 +55,4 @@ pub use model::{LatentState, Observations, Posterior, Rssm, SequenceBatch};
 pub use params::ParamGroup;
 pub use prior::EnsemblePrior;
 pub use rollout::{Dfm, Imagined, OpenLoop};
-pub use train::{StepOutput, Trainer};
+pub use train::{ModelTrainer, StepOutput};

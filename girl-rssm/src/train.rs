@@ -23,22 +23,22 @@ pub struct StepOutput {
 }
 
 /// Adam ([`girl_nn::Adam`], no weight decay) over the model's non-frozen variables.
-pub struct Trainer {
+pub struct ModelTrainer {
     cfg: TrainConfig,
     opt: Adam,
     vars: Vec<Var>,
 }
 
-impl std::fmt::Debug for Trainer {
+impl std::fmt::Debug for ModelTrainer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Trainer")
+        f.debug_struct("ModelTrainer")
             .field("cfg", &self.cfg)
             .field("vars", &self.vars.len())
             .finish()
     }
 }
 
-impl Trainer {
+impl ModelTrainer {
     /// An optimiser for every variable of `model` outside `cfg.frozen`.
     pub fn new(model: &Rssm, cfg: TrainConfig) -> Result<Self> {
         cfg.validate()?;

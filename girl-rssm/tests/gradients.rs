@@ -5,7 +5,7 @@ mod common;
 
 use candle_core::{Device, Tensor, Var};
 use common::{synthetic, tiny};
-use girl_rssm::{ObsConfig, ParamGroup, Rssm, TrainConfig, Trainer};
+use girl_rssm::{ModelTrainer, ObsConfig, ParamGroup, Rssm, TrainConfig};
 use girl_traits::Noise;
 use ParamGroup::*;
 
@@ -114,7 +114,7 @@ fn frozen_groups_are_not_updated() {
             .collect()
     };
     let (enc0, dec0) = (snapshot(Encoder), snapshot(Decoder));
-    let mut tr = Trainer::new(
+    let mut tr = ModelTrainer::new(
         &model,
         TrainConfig {
             frozen: vec![Encoder],

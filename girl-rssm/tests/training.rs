@@ -4,7 +4,7 @@ mod common;
 
 use candle_core::Device;
 use common::{synthetic, tiny};
-use girl_rssm::{ObsConfig, Rssm, RssmConfig, TrainConfig, Trainer};
+use girl_rssm::{ModelTrainer, ObsConfig, Rssm, RssmConfig, TrainConfig};
 use girl_traits::{DriftStats, Noise, Result, TrustRegion};
 
 /// A region whose β follows the drift (β ← β·(1 + Δ/10)), so that a run's β depends on every
@@ -39,7 +39,7 @@ fn overfits_a_small_synthetic_dataset() {
     cfg.loss.free_nats = 0.0;
     let model = Rssm::new(cfg.clone(), &Device::Cpu, 0).unwrap();
     let batch = synthetic(&cfg, 8, 12, 1, None);
-    let mut tr = Trainer::new(
+    let mut tr = ModelTrainer::new(
         &model,
         TrainConfig {
             lr: 3e-3,
@@ -76,7 +76,7 @@ fn seeded_runs_are_reproducible_and_drive_a_trust_region() {
     let batch = synthetic(&cfg, 2, 6, 1, None);
     let run = || {
         let model = Rssm::new(cfg.clone(), &Device::Cpu, 7).unwrap();
-        let mut tr = Trainer::new(&model, TrainConfig::default()).unwrap();
+        let mut tr = ModelTrainer::new(&model, TrainConfig::default()).unwrap();
         let mut region = DriftFollowing(1.0);
         let mut noise = Noise::new(3);
         let mut out = Vec::new();
