@@ -1,26 +1,25 @@
 //! The GIRL agent: world model + grounder + trust region + actor–critic, and one training
 //! update (alg:girl's inner loop).
 
-use std::cell::RefCell;
 use std::collections::HashMap;
 
-use candle_core::{DType, Device, Tensor, Var};
-use girl_nn::{clip_grad_norm, restore_tensor, Adam, AdamParams};
+use candle_core::{Device, Tensor, Var};
+use girl_nn::{restore_tensor, Adam, AdamParams};
 use girl_rssm::{LatentState, Rssm};
 use girl_traits::{
-    eig, ensure_finite, EigEstimator, Error as TraitsError, Grounder, Metrics, Noise, Observation,
-    TrustRegion,
+    ensure_finite, EigEstimator, Error as TraitsError, Grounder, Noise, Observation,
 };
 use girl_trust::{PerTask, Region};
 use serde::{Deserialize, Serialize};
 
-use crate::actor_critic::{ActorCritic, Trajectory};
-use crate::batch::{grounder_batch, observations, sequence_batch, single};
+use crate::actor_critic::ActorCritic;
+use crate::batch::single;
 use crate::normalise::StateNorm;
-use crate::replay::{Batch, StepLayout};
-use crate::{Error, Result};
+use crate::replay::StepLayout;
+use crate::Result;
 
 mod prepare;
+mod update;
 
 /// Settings of one training update that are not the parts' own.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -247,169 +246,6 @@ impl Agent {
 
     fn multitask(&self) -> bool {
         self.tasks > 1
-    }
-
-    /// One update on a replay batch at env step `env_step`: world model (eq:full with β from the
-    /// trust region), trust-region update from the batch's Δ, EIG and RPL, then actor and critic
-    /// in imagination from every posterior state. A non-finite loss is an error and nothing is
-    /// changed.
-    pub fn update(&mut self, batch: &Batch, env_step: u64) -> Result<Metrics> {
-        let dev = self.wm.device().clone();
-        let clock = std::time::Instant::now();
-        let normalised;
-        let batch = match &self.state_norm {
-            Some(n) => {
-                let norm = |v: &[f32]| {
-                    let mut v = v.to_vec();
-                    n.apply(&mut v);
-                    v
-                };
-                normalised = Batch {
-                    states: norm(&batch.states),
-                    history_states: norm(&batch.history_states),
-                    ..batch.clone()
-                };
-                &normalised
-            }
-            None => batch,
-        };
-        let obs = observations(batch, &self.layout, &dev)?;
-        let input = grounder_batch(self.grounder.as_ref(), batch, &obs, &self.layout, &dev)?;
-        let c =
-            self.grounder
-                .ground(&input)?
-                .reshape((batch.batch, batch.seq, self.grounder.dim()))?;
-        let aux = self.grounder.aux_loss(&input, &mut self.noise)?;
-        let seq = sequence_batch(batch, &self.layout, obs, c, self.multitask(), &dev)?;
-        let loss = self.wm.loss(&seq, &self.trust, env_step, &mut self.noise)?;
-        let lm = loss.metrics(self.wm.config().loss.consistency)?;
-        let aux_value = aux
-            .as_ref()
-            .map(|a| a.to_dtype(DType::F64).and_then(|a| a.to_scalar::<f64>()))
-            .transpose()?;
-        for (what, v) in [
-            ("world-model loss", Some(lm.total)),
-            ("grounder loss", aux_value),
-        ] {
-            if let Some(v) = v.filter(|v| !v.is_finite()) {
-                return Err(Error::NonFiniteLoss {
-                    what: what.into(),
-                    value: v,
-                });
-            }
-        }
-        let total = match &aux {
-            Some(a) => (&loss.total + a)?,
-            None => loss.total.clone(),
-        };
-        let mut grads = total.backward()?;
-        let wm_vars = self.wm_opt.vars();
-        let wm_norm = clip_grad_norm(&mut grads, &wm_vars, self.cfg.wm_grad_clip)?;
-        self.wm_opt.step(&grads)?;
-        self.grounder.step_own(&grads)?;
-        self.grounder.after_update(env_step, aux_value)?;
-        match &loss.per_task {
-            Some(per) => {
-                for (task, s) in per.iter().enumerate() {
-                    if let Some(s) = s {
-                        self.trust.update(task, s)?;
-                    }
-                }
-            }
-            None => self.trust.update(0, &loss.stats)?,
-        }
-
-        let t_wm = clock.elapsed().as_secs_f64();
-        // imagination from every posterior state
-        let (b, t) = (batch.batch, batch.seq);
-        let start = loss.posterior.flat_states()?;
-        let start = LatentState {
-            h: start.h.detach(),
-            z: start.z.detach(),
-        };
-        let task_of: Option<Vec<usize>> = seq
-            .tasks
-            .as_ref()
-            .map(|ts| ts.iter().flat_map(|&k| std::iter::repeat_n(k, t)).collect());
-        let onehot = match &task_of {
-            Some(ts) => Some(one_hot(ts, self.tasks, &dev)?),
-            None => None,
-        };
-        let entropies = RefCell::new(Vec::with_capacity(self.cfg.horizon));
-        let (ac, pnoise) = (&self.ac, &mut self.policy_noise);
-        let imag = self.wm.imagine(
-            &start,
-            task_of.as_deref(),
-            self.cfg.horizon,
-            |feat| {
-                let (a, ent) = ac
-                    .act(feat, onehot.as_ref(), pnoise, true)
-                    .map_err(|e| girl_rssm::Error::from(TraitsError::external("actor", e)))?;
-                entropies.borrow_mut().push(ent);
-                Ok(a)
-            },
-            &mut self.noise,
-        )?;
-        let n = b * t;
-        let h = self.cfg.horizon;
-        let feat = imag.feat()?; // [N, H+1, F]
-        let next = feat.narrow(1, 1, h)?.reshape((n * h, feat.dim(2)?))?;
-        let reward = self.wm.reward(&next)?.reshape((n, h))?;
-        let cont = self.wm.continue_prob(&next)?.reshape((n, h))?;
-        let bonus = eig(
-            &imag.members.detach(),
-            self.cfg.intrinsic_eig,
-            &mut self.noise,
-        )?; // [N, H]
-        let rewards = (reward + (bonus.detach() * self.cfg.intrinsic)?)?
-            .t()?
-            .contiguous()?;
-        let traj = Trajectory {
-            feats: feat.transpose(0, 1)?.contiguous()?,
-            rewards,
-            continues: cont.t()?.contiguous()?,
-            entropies: Tensor::stack(&entropies.into_inner(), 0)?,
-            tasks: onehot,
-        };
-        let t_imag = clock.elapsed().as_secs_f64() - t_wm;
-        let mut m = self.ac.update(&traj)?;
-        let t_ac = clock.elapsed().as_secs_f64() - t_wm - t_imag;
-        m.insert("time_wm_ms".into(), 1e3 * t_wm);
-        m.insert("time_imagine_ms".into(), 1e3 * t_imag);
-        m.insert("time_actor_critic_ms".into(), 1e3 * t_ac);
-        let scalar = |x: &Tensor| -> Result<f64> {
-            Ok(x.to_dtype(DType::F64)?.mean_all()?.to_scalar::<f64>()?)
-        };
-        m.insert("intrinsic_eig".into(), scalar(&bonus)?);
-        if let Some(a) = aux_value {
-            m.insert("grounder_loss".into(), a);
-        }
-        for (k, v) in [
-            ("wm_total", lm.total),
-            ("wm_recon", lm.recon),
-            ("wm_reward", lm.reward),
-            ("wm_continue", lm.continuation),
-            ("drift", lm.drift),
-            ("consistency", lm.consistency),
-            ("semantic", lm.semantic),
-            ("eig", lm.eig),
-            ("rpl", lm.rpl),
-            ("wm_grad_norm", wm_norm),
-        ] {
-            m.insert(k.into(), v);
-        }
-        for task in 0..self.tasks.min(16) {
-            let suffix = if self.tasks > 1 {
-                format!("_{task}")
-            } else {
-                String::new()
-            };
-            m.insert(format!("beta{suffix}"), self.trust.beta(task)?);
-            if let Some(d) = self.trust.delta(task)? {
-                m.insert(format!("delta{suffix}"), d);
-            }
-        }
-        Ok(m)
     }
 
     /// A fresh acting state (zero latent, zero previous action).
