@@ -90,10 +90,7 @@ fn build_agent(cfg: &RunConfig, mut layout: StepLayout, tasks: usize) -> Result<
     let dev = Device::Cpu;
     let a = &cfg.agent;
     let wm = Rssm::new(a.rssm.clone(), &dev, cfg.seed)?;
-    let grounder = a
-        .grounder
-        .build(&dev)
-        .map_err(|e| TraitsError::external("grounder", e))?;
+    let grounder = a.grounder.build(&dev)?;
     layout.feature_dim = grounder.feature_dim().unwrap_or(0);
     let trust = PerTask::replicate(a.trust.build()?, tasks)?;
     let ac = ActorCritic::new(

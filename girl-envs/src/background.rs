@@ -87,9 +87,8 @@ fn load_png(path: &Path) -> Result<RgbImage> {
     let mut dec = png::Decoder::new(BufReader::new(file));
     dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
     let mut reader = dec.read_info().map_err(|e| img_err(path, e))?;
-    let size = reader
-        .output_buffer_size()
-        .ok_or_else(|| img_err(path, "image too large"))?;
+    // png's default decoding limits reject images too large to hold
+    let size = reader.output_buffer_size();
     let mut buf = vec![0u8; size];
     let info = reader.next_frame(&mut buf).map_err(|e| img_err(path, e))?;
     let (w, h) = (info.width as usize, info.height as usize);

@@ -2,8 +2,8 @@
 //!
 //! candle allocates a fresh buffer for every tensor op. glibc serves buffers above its mmap
 //! threshold (128 KiB, rising to at most 32 MiB) with a fresh `mmap` and unmaps them on free, so
-//! every large activation is faulted in and zeroed by the kernel again on every step: a profile
-//! of the DINOv2-B/14 forward pass at batch 50 spent about 17 % of its time in page faults.
+//! every large activation is faulted in and zeroed by the kernel again on every step (the
+//! DINOv2 forward pass's share of page faults is in `docs/benchmarks.md`).
 //! [`retain_freed_memory`] makes glibc keep freed memory in its heap for reuse instead.
 //!
 //! [`crate::runtime::configure`] calls it at the top of `main` in the `girl` CLI, the examples

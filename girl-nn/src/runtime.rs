@@ -4,10 +4,9 @@
 //!
 //! candle 0.11 runs every elementwise op of ≥ 64 Ki elements on its own barrier pool whose
 //! caller spins until every worker is done. When another process (or another test thread) holds
-//! the other core, a worker is descheduled and the caller spins through its time slice: an
-//! update of the small GIRL agent (MSAE grounder, 8 × 16 batch) took 1 094 ms with the pool and
-//! 192–201 ms without it while one other training process ran on this 2-core machine, and 256
-//! vs 240 ms on the quiet machine (`docs/benchmarks.md`). Elementwise ops compute each element
+//! the other core, a worker is descheduled and the caller spins through its time slice, which
+//! makes an update several times slower (measured in `docs/benchmarks.md`, "candle's
+//! elementwise thread pool"). Elementwise ops compute each element
 //! independently, so the pool's size never changes a result; matrix products keep their own
 //! (rayon) threads either way.
 //!

@@ -160,7 +160,7 @@ pub fn kernel() -> Kernel {
 /// `eˣ` for `x` in about `[−87, 88]` (clamped outside), branch-free so that loops over slices
 /// vectorise: `2^k · p(r)` with `k = round(x / ln 2)`, `r = x − k ln 2` and a degree-6 Taylor
 /// polynomial on `|r| ≤ ln 2 / 2` (relative error below 2·10⁻⁷; libm's `expf` is a call per
-/// element and made the gate loop of the roll 40 % of its forward time).
+/// element, which keeps a loop from vectorising).
 #[inline(always)]
 pub fn exp(x: f32) -> f32 {
     const MAGIC: f32 = 12_582_912.0; // 1.5·2²³: adding it rounds to an integer

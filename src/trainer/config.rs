@@ -91,9 +91,7 @@ impl RunConfig {
     /// Rejects nonsense before a run starts.
     pub fn validate(&self) -> Result<()> {
         self.agent.validate()?;
-        self.env_options
-            .validate()
-            .map_err(|e| TraitsError::external("env options", e))?;
+        self.env_options.validate()?;
         if self.batch == 0
             || self.seq < 2
             || self.env_steps_per_update == 0
@@ -147,17 +145,13 @@ impl RunConfig {
 
 fn task_ids(env: &str) -> Result<Vec<String>> {
     Ok(match env.strip_prefix("suite:") {
-        Some(name) => {
-            girl_envs::suite(name)
-                .map_err(|e| TraitsError::external("suite", e))?
-                .tasks
-        }
+        Some(name) => girl_envs::suite(name)?.tasks,
         None => vec![env.to_string()],
     })
 }
 
 pub(super) fn make_env(id: &str, opts: &EnvOptions) -> Result<Box<dyn Env>> {
-    girl_envs::make(id, opts).map_err(|e| TraitsError::external(format!("env {id}"), e).into())
+    Ok(girl_envs::make(id, opts)?)
 }
 
 /// What the presets need to know about an env (or suite), read from its spaces.

@@ -3,8 +3,8 @@
 //!
 //! Written with candle ops, each of the T steps is some 25 small ops, and their backward
 //! allocates and zero-fills a gradient buffer per op (the `narrow` of the precomputed embedding
-//! term alone builds a full `[B, T, hidden]` gradient at every step); at the paper's batch that
-//! recurrence was 40 % of a world-model train step for 17 % of its FLOPs. Here the sequential
+//! term alone builds a full `[B, T, hidden]` gradient at every step), so that the recurrence's
+//! share of a train step's time was far above its share of the FLOPs. Here the sequential
 //! part is three GEMMs per step forward and three backward on buffers allocated once, and the
 //! weight gradients are three GEMMs over all B·T positions after the loop.
 //!
