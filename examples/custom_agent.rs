@@ -35,9 +35,6 @@ impl Grounder for RandomProjection {
     fn vars(&self) -> Vec<Var> {
         Vec::new()
     }
-    fn is_frozen(&self) -> bool {
-        true
-    }
 }
 
 fn main() -> Result<()> {

@@ -10,7 +10,7 @@
 //!   training horizon, and a projector `f_ψ` (two layers, 128 hidden, as the paper's) ties the
 //!   *predicted* latents `z_t = d(…d(h_θ(s_0), a_0)…)` to it (on 16 of each batch's 128
 //!   sub-trajectories, which bounds the MSAE's cost on a CPU). The grounder's own loss
-//!   ([`Grounder::aux_loss`]) and variables ([`Grounder::vars`]) train in the same optimiser.
+//!   ([`girl_traits::GrounderTraining::aux_loss`]) and variables ([`Grounder::vars`]) train in the same optimiser.
 //!   `--grounder msae` is ProprioGIRL's masked state autoencoder (briefly pretrained on the
 //!   random prefill, as the paper pretrains it on random-policy windows), `--grounder constant`
 //!   is GIRL-NoGround. Planning never calls the grounder: it only shapes the latent space.
@@ -512,7 +512,10 @@ impl Learner {
             + (&l_cm * MU_CM)?)?;
         // The grounder's own loss (the MSAE's masked reconstruction) on the windows that end
         // at the sub-trajectories' first steps.
-        let aux = grounder.aux_loss(&first_rows(&obs, g)?, &mut self.mask_noise)?;
+        let aux = match grounder.training() {
+            Some(t) => t.aux_loss(&first_rows(&obs, g)?, &mut self.mask_noise)?,
+            None => None,
+        };
         if let Some(aux) = &aux {
             total = (total + (aux * W_AUX)?)?;
         }
@@ -522,7 +525,9 @@ impl Learner {
         self.opt.step(&grads)?;
         model.update_targets()?;
         let aux = aux.map(|a| to_f64(&a)).transpose()?;
-        grounder.after_update(env_step as u64, aux)?;
+        if let Some(t) = grounder.training_mut() {
+            t.after_update(env_step as u64, aux)?;
+        }
         let horizon_weight: f64 = (0..=HORIZON).map(|t| RHO.powi(t as i32)).sum();
         Ok(Losses {
             latent: to_f64(&l_latent)?,

@@ -211,7 +211,7 @@ impl Agent {
         Ok(())
     }
 
-    /// Runs the grounder's own pretraining ([`Grounder::pretrain_on_episodes`]) on state
+    /// Runs the grounder's own pretraining ([`girl_traits::GrounderTraining::pretrain_on_episodes`]) on state
     /// episodes, normalised first by the agent's state normaliser when it has one. Returns the
     /// logged losses, `None` when the grounder has no pretraining.
     pub fn pretrain_grounder(
@@ -224,9 +224,10 @@ impl Agent {
                 norm.apply(s);
             }
         }
-        Ok(self
-            .grounder
-            .pretrain_on_episodes(&episodes, steps, &mut self.noise)?)
+        match self.grounder.training_mut() {
+            Some(t) => Ok(t.pretrain_on_episodes(&episodes, steps, &mut self.noise)?),
+            None => Ok(None),
+        }
     }
 
     /// Whether the agent wants a state normaliser fitted and has none yet.
@@ -324,7 +325,9 @@ impl Agent {
                 .into_iter()
                 .map(|(k, v)| (k, v.as_tensor().clone())),
         );
-        out.extend(self.grounder.state_tensors("grounder.")?);
+        if let Some(t) = self.grounder.training() {
+            out.extend(t.state_tensors("grounder.")?);
+        }
         out.extend(self.wm_opt.state("opt.wm.")?);
         out.extend(self.ac.state()?);
         Ok(out)
@@ -345,7 +348,9 @@ impl Agent {
         for (k, v) in self.grounder.indexed_vars("grounder.") {
             v.set(&get(&k, &v)?)?;
         }
-        self.grounder.load_state_tensors("grounder.", t)?;
+        if let Some(g) = self.grounder.training_mut() {
+            g.load_state_tensors("grounder.", t)?;
+        }
         self.wm_opt.load_state("opt.wm.", t)?;
         self.ac.load_state(t)?;
         Ok(())

@@ -134,7 +134,8 @@ pub fn grounder_batch(
         batch.window = Some(w);
         batch.window_mask = Some(m);
     }
-    if layout.feature_dim > 0 && grounder.feature_dim() == Some(layout.feature_dim) {
+    let cached = grounder.cache().map(|c| c.feature_dim());
+    if layout.feature_dim > 0 && cached == Some(layout.feature_dim) {
         batch.features = Some(Tensor::from_vec(
             b.features.clone(),
             (n, layout.feature_dim),

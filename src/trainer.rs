@@ -85,13 +85,13 @@ fn layout_of(env: &dyn Env) -> StepLayout {
 }
 
 /// The agent of a run. The replay layout's `feature_dim` is set here: a grounder with a frozen
-/// backbone ([`Grounder::feature_dim`]) gets its features cached once per stored step.
+/// backbone ([`Grounder::cache`]) gets its features cached once per stored step.
 fn build_agent(cfg: &RunConfig, mut layout: StepLayout, tasks: usize) -> Result<Agent> {
     let dev = Device::Cpu;
     let a = &cfg.agent;
     let wm = Rssm::new(a.rssm.clone(), &dev, cfg.seed)?;
     let grounder = a.grounder.build(&dev)?;
-    layout.feature_dim = grounder.feature_dim().unwrap_or(0);
+    layout.feature_dim = grounder.cache().map_or(0, |c| c.feature_dim());
     let trust = PerTask::replicate(a.trust.build()?, tasks)?;
     let ac = ActorCritic::new(
         a.actor_critic.clone(),

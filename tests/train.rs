@@ -143,6 +143,8 @@ fn frozen_backbone_features_are_cached_once_per_step() {
         .clone()
         .expect("the update reads the cached features");
     let fresh = g
+        .cache()
+        .expect("a frozen backbone")
         .features(&girl::traits::ObsBatch {
             pixels: input.pixels.clone(),
             ..Default::default()
@@ -456,7 +458,7 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
         "the student's weights are in the checkpoint"
     );
     assert!(
-        t.agent().grounder().feature_dim().is_some(),
+        t.agent().grounder().cache().is_some(),
         "the teacher grounds first"
     );
     t.run().unwrap();
@@ -475,7 +477,7 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
         .collect();
     eprintln!("distillation losses: {losses:?}");
     assert!(
-        t.agent().grounder().feature_dim().is_none(),
+        t.agent().grounder().cache().is_none(),
         "the teacher never retired"
     );
     assert!(losses.len() >= 5, "{} distillation updates", losses.len());
@@ -490,7 +492,7 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
     for steps in [400, 600, 700] {
         let mut t = Trainer::open(&b, cfg(steps)).unwrap().quiet();
         t.run().unwrap();
-        let retired = t.agent().grounder().feature_dim().is_none();
+        let retired = t.agent().grounder().cache().is_none();
         assert_eq!(
             retired,
             steps > 400,

@@ -90,8 +90,4 @@ impl Grounder for ConstantGrounder {
     fn vars(&self) -> Vec<Var> {
         vec![self.c.clone()]
     }
-
-    fn is_frozen(&self) -> bool {
-        true
-    }
 }

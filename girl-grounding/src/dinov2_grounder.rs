@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use candle_core::{Device, Tensor, Var};
-use girl_traits::{Grounder, GrounderInput, Noise, ObsBatch};
+use girl_traits::{FeatureCache, Grounder, GrounderInput, Noise, ObsBatch};
 use serde::{Deserialize, Serialize};
 
 use crate::dinov2::{Dinov2Backbone, Dinov2Config, Preprocess};
@@ -197,13 +197,16 @@ impl Grounder for Dinov2Grounder {
         self.proj.vars()
     }
 
-    fn is_frozen(&self) -> bool {
-        true
+    /// The backbone is frozen: its CLS token is cached in the replay.
+    fn cache(&self) -> Option<&dyn FeatureCache> {
+        Some(self)
     }
+}
 
+impl FeatureCache for Dinov2Grounder {
     /// The CLS width `d_c` (768 for B/14).
-    fn feature_dim(&self) -> Option<usize> {
-        Some(self.backbone.config().hidden_size)
+    fn feature_dim(&self) -> usize {
+        self.backbone.config().hidden_size
     }
 
     fn features(&self, obs: &ObsBatch) -> girl_traits::Result<Tensor> {

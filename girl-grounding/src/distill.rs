@@ -24,7 +24,7 @@ use std::collections::HashMap;
 use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor, Var};
 use girl_nn::{restore_f64s, restore_tensor, Adam, AdamParams};
-use girl_traits::{Grounder, GrounderInput, ObsBatch};
+use girl_traits::{FeatureCache, Grounder, GrounderInput, GrounderTraining, ObsBatch};
 use serde::{Deserialize, Serialize};
 
 use crate::dinov2_grounder::{Dinov2Grounder, Dinov2GrounderConfig};
@@ -298,28 +298,41 @@ impl Grounder for Distilling {
 
     /// `W_proj`, `b_proj` and the LN's affine parameters, before and after retirement (after
     /// it `W_proj` gets no gradient and the optimiser leaves it as it is). The student is not
-    /// among them: it trains with its own Adam ([`Grounder::step_own`]).
+    /// among them: it trains with its own Adam ([`GrounderTraining::step_own`]).
     fn vars(&self) -> Vec<Var> {
         self.teacher.projection().vars()
     }
 
-    fn is_frozen(&self) -> bool {
-        true
-    }
-
-    /// The teacher's CLS width until the teacher retires, then `None`.
-    fn feature_dim(&self) -> Option<usize> {
+    /// The teacher's cached features until the teacher retires, then none.
+    fn cache(&self) -> Option<&dyn FeatureCache> {
         if self.retired_at().is_some() {
             None
         } else {
-            self.teacher.feature_dim()
+            Some(self)
         }
     }
 
-    fn features(&self, obs: &ObsBatch) -> girl_traits::Result<Tensor> {
-        Grounder::features(&self.teacher, obs)
+    fn training(&self) -> Option<&dyn GrounderTraining> {
+        Some(self)
     }
 
+    fn training_mut(&mut self) -> Option<&mut dyn GrounderTraining> {
+        Some(self)
+    }
+}
+
+impl FeatureCache for Distilling {
+    /// The teacher's CLS width.
+    fn feature_dim(&self) -> usize {
+        FeatureCache::feature_dim(&self.teacher)
+    }
+
+    fn features(&self, obs: &ObsBatch) -> girl_traits::Result<Tensor> {
+        FeatureCache::features(&self.teacher, obs)
+    }
+}
+
+impl GrounderTraining for Distilling {
     /// eq:distill while distillation runs (from `start_step` until retirement), else `None`.
     fn aux_loss(
         &self,

@@ -16,7 +16,7 @@
 
 use candle_core::{DType, Device, Tensor, Var, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
-use girl_traits::{Grounder, GrounderInput, Noise, ObsBatch};
+use girl_traits::{Grounder, GrounderInput, GrounderTraining, Noise, ObsBatch};
 use serde::{Deserialize, Serialize};
 
 use crate::nn::{softmax_last, LayerNorm, Linear};
@@ -516,24 +516,6 @@ impl MsaeGrounder {
 }
 
 impl Grounder for MsaeGrounder {
-    fn pretrain_on_episodes(
-        &mut self,
-        episodes: &[Vec<Vec<f32>>],
-        steps: usize,
-        noise: &mut Noise,
-    ) -> girl_traits::Result<Option<Vec<f32>>> {
-        if steps == 0 || episodes.iter().all(Vec::is_empty) {
-            return Ok(None);
-        }
-        let data = WindowDataset::from_episodes(episodes, self.cfg.window, self.pos.device())?;
-        let cfg = PretrainConfig {
-            steps,
-            log_every: (steps / 20).max(1),
-            ..PretrainConfig::default()
-        };
-        Ok(Some(self.pretrain(&data, &cfg, noise)?.losses))
-    }
-
     fn dim(&self) -> usize {
         self.cfg.d_g
     }
@@ -556,12 +538,40 @@ impl Grounder for MsaeGrounder {
         self.named_vars().into_iter().map(|(_, v)| v).collect()
     }
 
+    fn training(&self) -> Option<&dyn GrounderTraining> {
+        Some(self)
+    }
+
+    fn training_mut(&mut self) -> Option<&mut dyn GrounderTraining> {
+        Some(self)
+    }
+}
+
+impl GrounderTraining for MsaeGrounder {
     /// The masked-reconstruction loss ([`MsaeGrounder::loss`]) for joint training.
     fn aux_loss(&self, obs: &ObsBatch, noise: &mut Noise) -> girl_traits::Result<Option<Tensor>> {
         let w = obs.window.as_ref().ok_or_else(|| {
             girl_traits::Error::invalid("ObsBatch.window", "the MSAE grounder needs state windows")
         })?;
         Ok(Some(self.loss(w, obs.window_mask.as_ref(), noise)?.loss))
+    }
+
+    fn pretrain_on_episodes(
+        &mut self,
+        episodes: &[Vec<Vec<f32>>],
+        steps: usize,
+        noise: &mut Noise,
+    ) -> girl_traits::Result<Option<Vec<f32>>> {
+        if steps == 0 || episodes.iter().all(Vec::is_empty) {
+            return Ok(None);
+        }
+        let data = WindowDataset::from_episodes(episodes, self.cfg.window, self.pos.device())?;
+        let cfg = PretrainConfig {
+            steps,
+            log_every: (steps / 20).max(1),
+            ..PretrainConfig::default()
+        };
+        Ok(Some(self.pretrain(&data, &cfg, noise)?.losses))
     }
 }
 

@@ -12,7 +12,7 @@
 //! width that matches a backbone (86.6 M for ViT-B/14 at 64×64 needs w ≈ 240).
 
 use candle_core::{DType, Device, Tensor, Var};
-use girl_traits::{Grounder, GrounderInput, Noise, ObsBatch};
+use girl_traits::{Grounder, GrounderInput, GrounderTraining, Noise, ObsBatch};
 use serde::{Deserialize, Serialize};
 
 use crate::nn::{param_count, Conv2d, Linear};
@@ -290,6 +290,16 @@ impl Grounder for VaeGrounder {
         self.named_vars().into_iter().map(|(_, v)| v).collect()
     }
 
+    fn training(&self) -> Option<&dyn GrounderTraining> {
+        Some(self)
+    }
+
+    fn training_mut(&mut self) -> Option<&mut dyn GrounderTraining> {
+        Some(self)
+    }
+}
+
+impl GrounderTraining for VaeGrounder {
     /// The negative ELBO ([`VaeGrounder::loss`]), trained end to end with the world model.
     fn aux_loss(&self, obs: &ObsBatch, noise: &mut Noise) -> girl_traits::Result<Option<Tensor>> {
         let pixels = obs.pixels.as_ref().ok_or_else(|| {

@@ -7,7 +7,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use girl_grounding::*;
 use girl_traits::testing::check_grounder;
-use girl_traits::{Grounder, GrounderInput, Noise, ObsBatch};
+use girl_traits::{Grounder, GrounderInput, GrounderTraining, Noise, ObsBatch};
 
 fn tiny_backbone() -> Arc<Dinov2Backbone> {
     let cfg = Dinov2Config {
@@ -45,7 +45,7 @@ fn values(t: &Tensor) -> Vec<f32> {
 #[test]
 fn dinov2_conforms() {
     let g = teacher(16);
-    assert!(g.is_frozen() && g.input() == GrounderInput::Pixels);
+    assert!(g.cache().is_some() && g.input() == GrounderInput::Pixels);
     check_grounder(&g, &frames(3, 32)).unwrap();
     assert_eq!(
         g.vars().len(),
@@ -164,7 +164,7 @@ fn vae_conforms_and_trains_end_to_end() {
     };
     let g = cfg.build(&Device::Cpu).unwrap();
     check_grounder(&g, &frames(3, 32)).unwrap();
-    assert!(!g.is_frozen());
+    assert!(g.cache().is_none());
     assert!(
         g.ground(&frames(2, 28)).is_err(),
         "wrong frame size accepted"
@@ -455,5 +455,6 @@ fn msae_and_vae_report_their_own_losses() {
     .unwrap();
     assert!(v.aux_loss(&frames(2, 16), &mut noise).unwrap().is_some());
     let c = ConstantConfig::default().build(&Device::Cpu).unwrap();
-    assert!(c.aux_loss(&frames(2, 16), &mut noise).unwrap().is_none());
+    // no loss of its own: it trains only through the world model
+    assert!(c.training().is_none());
 }

@@ -13,7 +13,7 @@ pub const KERNEL_VAR: &str = "GIRL_CPU_KERNEL";
 /// A CPU kernel variant of the workspace's own loops: what [`simd_fn!`](crate::simd_fn) bodies
 /// are compiled for and which packed-GEMM kernel girl-rssm's recurrence runs.
 ///
-/// The `gemm` crate behind candle's matmul and [`gemm()`] picks its own kernel from the CPU's
+/// The `gemm` crate behind candle's matmul and [`crate::gemm()`] picks its own kernel from the CPU's
 /// features and cannot be forced: a forced variant changes our loops, not its products.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Kernel {

@@ -20,7 +20,7 @@ pub struct ObsBatch {
     pub window: Option<Tensor>,
     /// Which window entries are real `[N, W]` (1) rather than padding before an episode start (0).
     pub window_mask: Option<Tensor>,
-    /// Cached features of the grounder's frozen part `[N, d_f]` ([`Grounder::features`],
+    /// Cached features of the grounder's frozen part `[N, d_f]` ([`FeatureCache::features`],
     /// stored by a replay once per observation): a grounder that offers them reads these in
     /// place of the observations they were computed from.
     pub features: Option<Tensor>,
@@ -72,6 +72,11 @@ pub enum GrounderInput {
 }
 
 /// Turns observations into grounding vectors `c_t`.
+///
+/// The required core is four methods. A grounder that trains itself besides through the world
+/// model implements [`GrounderTraining`] and returns it from [`Grounder::training`] and
+/// [`Grounder::training_mut`]; one with a frozen part whose features a replay can store
+/// implements [`FeatureCache`] and returns it from [`Grounder::cache`].
 pub trait Grounder {
     /// The grounding dimension `d_g`.
     fn dim(&self) -> usize;
@@ -81,8 +86,8 @@ pub trait Grounder {
     fn ground(&self, obs: &ObsBatch) -> Result<Tensor>;
     /// The variables the world-model optimiser trains (e.g. `W_proj` and the LayerNorm);
     /// a frozen backbone's weights are never among them, nor variables the grounder trains
-    /// with its own optimiser ([`Grounder::step_own`]). The list must not change during a run:
-    /// the optimiser is built once from it and checkpoints name its entries by position.
+    /// with its own optimiser ([`GrounderTraining::step_own`]). The list must not change during
+    /// a run: the optimiser is built once from it and checkpoints name its entries by position.
     fn vars(&self) -> Vec<Var>;
     /// [`Grounder::vars`] named by position, `{prefix}0`, `{prefix}1`, ...: the names under
     /// which agents store them in checkpoints and optimiser state.
@@ -93,30 +98,40 @@ pub trait Grounder {
             .map(|(i, v)| (format!("{prefix}{i}"), v))
             .collect()
     }
-    /// Whether the part that reads observations never trains, so that its features can be
-    /// computed once per observation and cached.
-    fn is_frozen(&self) -> bool {
-        false
-    }
-    /// The length `d_f` of the features of the grounder's frozen part (DINOv2's CLS token
-    /// Φ(o)) that a replay can compute once per observation with [`Grounder::features`] and
-    /// hand back in [`ObsBatch::features`], so that an update never runs the backbone; `None`
-    /// (the default) when there is nothing to cache, or nothing any more (a distilling
-    /// grounder after it retired its teacher).
-    fn feature_dim(&self) -> Option<usize> {
+    /// The features a replay can cache for this grounder, while it has any (`None`, the
+    /// default: nothing to cache, or nothing any more — a distilling grounder after it retired
+    /// its teacher).
+    fn cache(&self) -> Option<&dyn FeatureCache> {
         None
     }
-    /// The frozen part's features `[N, d_f]` of a batch, detached (see
-    /// [`Grounder::feature_dim`]). The default is an error: nothing to cache.
-    fn features(&self, _obs: &ObsBatch) -> Result<Tensor> {
-        Err(Error::invalid(
-            "Grounder::features",
-            "this grounder has no cacheable features (feature_dim() is None)",
-        ))
+    /// The grounder's own training hooks (`None`, the default: it trains only through the
+    /// world model's gradients on [`Grounder::vars`]).
+    fn training(&self) -> Option<&dyn GrounderTraining> {
+        None
     }
+    /// [`Grounder::training`], mutably.
+    fn training_mut(&mut self) -> Option<&mut dyn GrounderTraining> {
+        None
+    }
+}
+
+/// The frozen part of a grounder (DINOv2's backbone Φ) whose features `[N, d_f]` a replay
+/// computes once per observation and hands back in [`ObsBatch::features`], so that an update
+/// never runs the backbone.
+pub trait FeatureCache {
+    /// The feature length `d_f` (DINOv2's CLS width).
+    fn feature_dim(&self) -> usize;
+    /// The features of a batch, detached.
+    fn features(&self, obs: &ObsBatch) -> Result<Tensor>;
+}
+
+/// How a grounder trains itself besides through the world model: a loss of its own, a
+/// pretraining, its own optimiser and schedule, and their checkpointed state. Every method has
+/// a default that does nothing, so an implementation overrides what it uses.
+pub trait GrounderTraining {
     /// The grounder's own training loss on a batch (the MSAE's masked reconstruction, the
     /// VAE's ELBO, the student's distillation loss), which the agent adds to the world-model
-    /// loss; `None` (the default) when it trains only through the world model.
+    /// loss; `None` when there is none at this point of the run.
     fn aux_loss(&self, _obs: &ObsBatch, _noise: &mut crate::Noise) -> Result<Option<Tensor>> {
         Ok(None)
     }
@@ -124,7 +139,7 @@ pub trait Grounder {
     /// states of the prefill's episodes (`episodes[e][t]` is the state vector at step t of
     /// episode e, normalised as the agent feeds them): the MSAE's masked-reconstruction
     /// pretraining on random-policy data. Returns the logged losses (oldest first), or `None`
-    /// (the default) when the grounder has nothing to pretrain.
+    /// when there is nothing to pretrain.
     fn pretrain_on_episodes(
         &mut self,
         _episodes: &[Vec<Vec<f32>>],
@@ -133,25 +148,27 @@ pub trait Grounder {
     ) -> Result<Option<Vec<f32>>> {
         Ok(None)
     }
-    /// Called after each update with the env step count and the value of [`Grounder::aux_loss`]
-    /// (a distilling grounder decides here when to retire its teacher).
-    fn after_update(&mut self, _env_step: u64, _aux_loss: Option<f64>) -> Result<()> {
-        Ok(())
-    }
     /// Steps the grounder's own optimiser, for variables trained at their own rate outside
     /// [`Grounder::vars`] (GIRL-Distill's student, Adam at 10⁻³), on the gradients of the
-    /// update's backward pass (which included [`Grounder::aux_loss`]). Called by the agent after
-    /// the world-model step and before [`Grounder::after_update`]. The default does nothing.
+    /// update's backward pass (which included [`GrounderTraining::aux_loss`]). Called by the
+    /// agent after the world-model step and before [`GrounderTraining::after_update`].
     fn step_own(&mut self, _grads: &GradStore) -> Result<()> {
+        Ok(())
+    }
+    /// Called after each update with the env step count and the value of
+    /// [`GrounderTraining::aux_loss`] (a distilling grounder decides here when to retire its
+    /// teacher).
+    fn after_update(&mut self, _env_step: u64, _aux_loss: Option<f64>) -> Result<()> {
         Ok(())
     }
     /// The grounder's state outside [`Grounder::vars`] as named tensors under `prefix` (its
     /// own variables and optimiser moments, a schedule's counters), for checkpoints; names are
-    /// the same at every step of a run. The default: nothing.
+    /// the same at every step of a run.
     fn state_tensors(&self, _prefix: &str) -> Result<Vec<(String, Tensor)>> {
         Ok(Vec::new())
     }
-    /// Restores [`Grounder::state_tensors`]; a missing or misshapen tensor is an error.
+    /// Restores [`GrounderTraining::state_tensors`]; a missing or misshapen tensor is an
+    /// error.
     fn load_state_tensors(
         &mut self,
         _prefix: &str,
@@ -184,9 +201,5 @@ impl Grounder for ZeroGrounder {
 
     fn vars(&self) -> Vec<Var> {
         Vec::new()
-    }
-
-    fn is_frozen(&self) -> bool {
-        true
     }
 }

@@ -27,7 +27,9 @@ pub use env::{check_finite_step, Env, Image, Info, LineEnv, Observation, Step, V
 pub use error::{ensure_finite, Error, Result};
 pub use evaluator::{Episode, Evaluator, MeanReturn, Metrics};
 pub use gaussian::{softplus, standard_normal_entropy, DiagGaussian};
-pub use grounder::{Grounder, GrounderInput, ObsBatch, ZeroGrounder};
+pub use grounder::{
+    FeatureCache, Grounder, GrounderInput, GrounderTraining, ObsBatch, ZeroGrounder,
+};
 pub use mixture::{mc_estimate, GaussianMixture, McEstimate, PairwiseDistance};
 pub use noise::{Noise, NoiseState};
 pub use prior::{Prior, StandardNormalPrior};

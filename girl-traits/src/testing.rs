@@ -183,7 +183,7 @@ pub fn check_env<E: Env>(mut make: impl FnMut() -> E, episodes: usize) -> Result
 
 /// Checks a [`Grounder`] on a batch it should accept: output `[N, d_g]`, finite, deterministic
 /// for the same input; that an empty batch is an error, not a panic; and, for a grounder with
-/// cacheable features ([`Grounder::feature_dim`]), that grounding from the cached features
+/// cacheable features ([`Grounder::cache`]), that grounding from the cached features
 /// alone gives the same `c_t` and that features of the wrong length are an error.
 pub fn check_grounder(g: &dyn Grounder, batch: &ObsBatch) -> Result<()> {
     let n = batch.len()?;
@@ -208,8 +208,9 @@ pub fn check_grounder(g: &dyn Grounder, batch: &ObsBatch) -> Result<()> {
         "grounder.empty_batch",
         || "accepted an empty batch".into(),
     )?;
-    if let Some(d) = g.feature_dim() {
-        let f = g.features(batch)?;
+    if let Some(cache) = g.cache() {
+        let d = cache.feature_dim();
+        let f = cache.features(batch)?;
         ensure(f.dims() == [n, d], "grounder.features_shape", || {
             format!("features {:?}, expected [{n}, {d}]", f.dims())
         })?;

@@ -20,10 +20,13 @@ impl Agent {
         if layout.feature_dim == 0 {
             return Ok(None);
         }
-        let g = self.grounder();
-        if g.feature_dim() != Some(layout.feature_dim) {
+        let Some(cache) = self
+            .grounder()
+            .cache()
+            .filter(|c| c.feature_dim() == layout.feature_dim)
+        else {
             return Ok(Some(vec![0.0; layout.feature_dim]));
-        }
+        };
         let o = single(obs, layout, &Device::Cpu)?;
         let flat = |t: Option<Tensor>| -> Result<Option<Tensor>> {
             Ok(match t {
@@ -40,7 +43,9 @@ impl Agent {
             ..ObsBatch::default()
         };
         // the replay's push checks the row's length against the layout
-        Ok(Some(g.features(&batch)?.flatten_all()?.to_vec1::<f32>()?))
+        Ok(Some(
+            cache.features(&batch)?.flatten_all()?.to_vec1::<f32>()?,
+        ))
     }
 
     /// Before an update: fits the state normaliser on `replays` while the agent wants one, and

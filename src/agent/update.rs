@@ -81,7 +81,10 @@ impl Agent {
             self.grounder
                 .ground(&input)?
                 .reshape((batch.batch, batch.seq, self.grounder.dim()))?;
-        let aux = self.grounder.aux_loss(&input, &mut self.noise)?;
+        let aux = match self.grounder.training() {
+            Some(t) => t.aux_loss(&input, &mut self.noise)?,
+            None => None,
+        };
         let seq = sequence_batch(batch, &self.layout, obs, c, self.multitask(), &dev)?;
         let loss = self.wm.loss(&seq, &self.trust, env_step, &mut self.noise)?;
         let lm = loss.metrics(self.wm.config().loss.consistency)?;
@@ -108,8 +111,10 @@ impl Agent {
         let wm_vars = self.wm_opt.vars();
         let grad_norm = clip_grad_norm(&mut grads, &wm_vars, self.cfg.wm_grad_clip)?;
         self.wm_opt.step(&grads)?;
-        self.grounder.step_own(&grads)?;
-        self.grounder.after_update(env_step, aux_value)?;
+        if let Some(t) = self.grounder.training_mut() {
+            t.step_own(&grads)?;
+            t.after_update(env_step, aux_value)?;
+        }
         match &loss.per_task {
             Some(per) => {
                 for (task, s) in per.iter().enumerate() {

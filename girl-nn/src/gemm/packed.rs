@@ -6,8 +6,8 @@
 use super::{columns_side_by_side, halves, MatRef};
 use crate::simd::Kernel;
 
-/// A right operand `W [k, n]` packed once for many products ([`Rhs::Packed`]). On CPUs with the packed kernel
-/// (see [`packed_kernel`]): column panels of 64, each `[k][64]` contiguous (the last one
+/// A right operand `W [k, n]` packed once for many products ([`super::Rhs::Packed`]). On CPUs with the packed kernel
+/// (see `packed_kernel`): column panels of 64, each `[k][64]` contiguous (the last one
 /// zero-padded). Elsewhere: a row-major copy for the `gemm` crate, which runs small-M products
 /// with a transposed operand at half speed. The recurrence multiplies the same weights by a
 /// 50-row left operand at every step, and the `gemm` crate repacks them on every call.
