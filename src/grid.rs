@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use girl_envs::EnvOptions;
-use girl_eval::normalize::{canonical_task, NormalizationTable, TaskReference};
+use girl_eval::normalise::{canonical_task, NormalisationTable, TaskReference};
 use girl_traits::Error as TraitsError;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
@@ -333,9 +333,9 @@ pub fn normalisation(
     spec: &GridSpec,
     results: &[CellResult],
     random_episodes: u64,
-) -> Result<NormalizationTable> {
-    let paper = NormalizationTable::paper();
-    let mut table = NormalizationTable::new();
+) -> Result<NormalisationTable> {
+    let paper = NormalisationTable::paper();
+    let mut table = NormalisationTable::new();
     for task in &spec.tasks {
         // every Meta-World entry of the paper's table is the same success-rate scale (0 to
         // 1); MT10 tasks the table does not list (drawer-open, window-close, ...) get it too

@@ -6,7 +6,7 @@
 //!   default, seeded, parallel, identical for any thread count).
 //! * [`profile`]: performance profiles with bootstrap bands.
 //! * [`wilcoxon`]: two-tailed Wilcoxon signed-rank tests with Bonferroni correction.
-//! * [`normalize`]: score normalisation with the paper's table of random/reference scores.
+//! * [`normalise`]: score normalisation with the paper's table of random/reference scores.
 //! * [`drift`]: DFM(L) curves with bands and the phase-transition check.
 //! * [`curves`]: learning curves with bands.
 //! * [`report`] and [`plot`]: JSON, CSV, Markdown, SVG and PNG output.
@@ -32,7 +32,7 @@ mod error;
 mod evaluator;
 pub mod metrics;
 pub mod normal;
-pub mod normalize;
+pub mod normalise;
 pub mod plot;
 pub mod profile;
 pub mod report;

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use girl_eval::drift::{dfm_curves, phase_transition_check, SeedOutcome};
-use girl_eval::normalize::NormalizationTable;
+use girl_eval::normalise::NormalisationTable;
 use girl_eval::report::{aggregate_set, write_report, PiReport, ReportOptions};
 use girl_eval::{Aggregate, Bootstrap, IntervalMethod, ScoreSet};
 
@@ -89,8 +89,9 @@ struct Input {
     input: PathBuf,
     /// Normalise raw returns with the built-in table of random and reference scores
     /// (see docs/eval.md); without it the scores must already be normalised.
-    #[arg(long)]
-    normalize: bool,
+    /// (`--normalize` is accepted as an alias.)
+    #[arg(long, alias = "normalize")]
+    normalise: bool,
 }
 
 #[derive(Args, Debug)]
@@ -120,9 +121,9 @@ impl BootstrapArgs {
 fn load(input: &Input) -> Result<ScoreSet> {
     let set = ScoreSet::from_path(&input.input)
         .with_context(|| format!("reading {}", input.input.display()))?;
-    if input.normalize {
-        return NormalizationTable::paper()
-            .normalize_set(&set)
+    if input.normalise {
+        return NormalisationTable::paper()
+            .normalise_set(&set)
             .context("normalising scores");
     }
     Ok(set)

@@ -391,7 +391,7 @@ pub fn write_report(set: &ScoreSet, dir: &Path, opts: &ReportOptions) -> Result<
         }
         let fig = BandFigure {
             title: "Performance profiles".into(),
-            x_label: "Normalized score τ".into(),
+            x_label: "Normalised score τ".into(),
             y_label: "Fraction of runs with score > τ".into(),
             series: profiles
                 .iter()
@@ -409,7 +409,7 @@ pub fn write_report(set: &ScoreSet, dir: &Path, opts: &ReportOptions) -> Result<
             let fig = BandFigure {
                 title: "Learning curves".into(),
                 x_label: "Environment steps".into(),
-                y_label: format!("{label} normalized score"),
+                y_label: format!("{label} normalised score"),
                 series: curves
                     .methods
                     .iter()

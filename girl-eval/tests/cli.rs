@@ -241,8 +241,8 @@ fn bad_input_is_a_clear_error() {
 }
 
 #[test]
-fn normalize_applies_the_table() {
-    let d = dir("normalize");
+fn normalise_applies_the_table() {
+    let d = dir("normalise");
     let f = scores_file(
         &d,
         r#"{"girl": {"cheetah-run": [500.0, 700.0], "reach": [0.5, 0.7]}}"#,
@@ -253,7 +253,7 @@ fn normalize_applies_the_table() {
         f.to_str().unwrap(),
         "--reps",
         "50",
-        "--normalize",
+        "--normalise",
     ]));
     assert!((v["methods"]["girl"]["mean"]["point"].as_f64().unwrap() - 0.6).abs() < 1e-12);
     let f = scores_file(&d, r#"{"girl": {"pong": [1.0]}}"#);

@@ -89,7 +89,7 @@ pub fn report(out: &Path, bootstrap: &Bootstrap) -> Result<GridReport> {
             .map(|(t, v)| {
                 let v = v
                     .into_iter()
-                    .map(|x| norm.normalize(&t, x))
+                    .map(|x| norm.normalise(&t, x))
                     .collect::<girl_eval::Result<Vec<f64>>>()?;
                 Ok((t, v))
             })

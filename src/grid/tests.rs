@@ -13,7 +13,7 @@ fn bridge_tasks_map_to_the_papers_table_and_native_ones_do_not() {
     assert_eq!(paper_name("mt10/push-v3").as_deref(), Some("push"));
     assert_eq!(paper_name("adroit/pen").as_deref(), Some("pen"));
     assert_eq!(paper_name("native/reach"), None);
-    let t = NormalizationTable::paper();
+    let t = NormalisationTable::paper();
     for id in girl_envs::DMC_IDS
         .iter()
         .chain(&girl_envs::DMC_DISTRACTOR_IDS)
@@ -43,7 +43,7 @@ fn bridge_tasks_map_to_the_papers_table_and_native_ones_do_not() {
     let norm = normalisation(&spec, &[], 1).unwrap();
     for id in girl_envs::MT10_IDS {
         assert_eq!(
-            norm.normalize(id, 0.7).unwrap(),
+            norm.normalise(id, 0.7).unwrap(),
             0.7,
             "{id}: a success rate"
         );

@@ -30,7 +30,7 @@ pub struct TaskReference {
 
 /// A table of [`TaskReference`]s by canonical task name.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct NormalizationTable {
+pub struct NormalisationTable {
     /// Entries by canonical name (lower case, `-` separated).
     pub tasks: BTreeMap<String, TaskReference>,
 }
@@ -54,7 +54,7 @@ pub fn canonical_task(name: &str) -> String {
     name.trim().to_lowercase().replace(['_', ' '], "-")
 }
 
-impl NormalizationTable {
+impl NormalisationTable {
     /// An empty table.
     pub fn new() -> Self {
         Self::default()
@@ -159,15 +159,15 @@ impl NormalizationTable {
     /// `(r − r_rand) / (r_ref − r_rand)` for `task`.
     ///
     /// ```
-    /// use girl_eval::normalize::NormalizationTable;
-    /// let t = NormalizationTable::paper();
-    /// assert_eq!(t.normalize("Cheetah_Run", 810.0).unwrap(), 0.81);
-    /// assert!(t.normalize("pong", 1.0).is_err());
+    /// use girl_eval::normalise::NormalisationTable;
+    /// let t = NormalisationTable::paper();
+    /// assert_eq!(t.normalise("Cheetah_Run", 810.0).unwrap(), 0.81);
+    /// assert!(t.normalise("pong", 1.0).is_err());
     /// ```
     ///
     /// # Errors
     /// [`EvalError::UnknownTask`]; [`EvalError::InvalidParameter`] when r_ref = r_rand.
-    pub fn normalize(&self, task: &str, score: f64) -> Result<f64> {
+    pub fn normalise(&self, task: &str, score: f64) -> Result<f64> {
         let r = self.get(task)?;
         let span = r.reference - r.random;
         if span == 0.0 || !span.is_finite() {
@@ -181,17 +181,17 @@ impl NormalizationTable {
     /// Normalises every score of a matrix.
     ///
     /// # Errors
-    /// As [`NormalizationTable::normalize`].
-    pub fn normalize_matrix(&self, scores: &ScoreMatrix) -> Result<ScoreMatrix> {
-        scores.try_map(|task, v| self.normalize(task, v))
+    /// As [`NormalisationTable::normalise`].
+    pub fn normalise_matrix(&self, scores: &ScoreMatrix) -> Result<ScoreMatrix> {
+        scores.try_map(|task, v| self.normalise(task, v))
     }
 
     /// Normalises every method of a set.
     ///
     /// # Errors
-    /// As [`NormalizationTable::normalize`], naming the method.
-    pub fn normalize_set(&self, set: &ScoreSet) -> Result<ScoreSet> {
-        set.try_map(|_, m| self.normalize_matrix(m))
+    /// As [`NormalisationTable::normalise`], naming the method.
+    pub fn normalise_set(&self, set: &ScoreSet) -> Result<ScoreSet> {
+        set.try_map(|_, m| self.normalise_matrix(m))
     }
 
     /// The table as Markdown (task, suite, r_rand, r_ref, sources).
@@ -213,7 +213,7 @@ mod tests {
 
     #[test]
     fn paper_table_has_the_21_named_tasks() {
-        let t = NormalizationTable::paper();
+        let t = NormalisationTable::paper();
         assert_eq!(t.tasks.len(), 21);
         assert_eq!(t.tasks.values().filter(|r| r.suite == "dmc").count(), 8);
         assert_eq!(t.tasks.values().filter(|r| r.suite == "adroit").count(), 3);
@@ -221,8 +221,8 @@ mod tests {
             t.tasks.values().filter(|r| r.suite == "metaworld").count(),
             10
         );
-        let door = t.normalize("door", 2880.5693087298737).unwrap();
+        let door = t.normalise("door", 2880.5693087298737).unwrap();
         assert!((door - 1.0).abs() < 1e-12);
-        assert_eq!(t.normalize("door", -56.512833).unwrap(), 0.0);
+        assert_eq!(t.normalise("door", -56.512833).unwrap(), 0.0);
     }
 }
