@@ -51,7 +51,7 @@ fn main() -> Result<()> {
 
     // --- the parts -------------------------------------------------------------------------
     let rssm_cfg = RssmConfig::small(ObsConfig::state(state_dim), action_dim);
-    let d_g = rssm_cfg.grounding_dim;
+    let d_g = rssm_cfg.d_g;
     let grounder = RandomProjection {
         w: girl_traits::Noise::new(1).randn((d_g, state_dim), DType::F32, &dev)?,
     };

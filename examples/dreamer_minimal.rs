@@ -47,7 +47,7 @@ fn main() -> Result<()> {
     // 2. The parts, one implementation per role. Swap any of them (see custom_agent.rs).
     let rssm = RssmConfig::small(ObsConfig::state(state_dim), action_dim);
     let grounder = GrounderConfig::Constant(ConstantConfig {
-        d_g: rssm.grounding_dim,
+        d_g: rssm.d_g,
         ..ConstantConfig::paper()
     })
     .build(&Device::Cpu)?;

@@ -30,7 +30,7 @@ use anyhow::{anyhow, bail, ensure, Result};
 use candle_core::{DType, Device, Tensor, Var, D};
 use clap::{Parser, ValueEnum};
 use girl_envs::EnvOptions;
-use girl_grounding::nn::Linear;
+use girl_grounding::nn::{linear, Linear};
 use girl_grounding::{ConstantConfig, GrounderConfig, MsaeConfig, PretrainConfig, WindowDataset};
 use girl_nn::{clip_grad_norm, Adam, AdamParams};
 use girl_traits::{BoxSpace, Env, Grounder, GrounderInput, Noise, ObsBatch, Observation};
@@ -283,7 +283,7 @@ fn build_grounder(
             (cfg, g)
         }
         GrounderKind::Msae => {
-            let small = MsaeConfig::cpu_small(ds);
+            let small = MsaeConfig::small(ds);
             let cfg = MsaeConfig {
                 d_g: D_G,
                 seed,
@@ -650,7 +650,7 @@ impl Mlp {
     fn new(noise: &mut Noise, dims: &[usize], dev: &Device) -> Result<Self> {
         let layers = dims
             .windows(2)
-            .map(|w| Linear::new(noise, w[0], w[1], dev))
+            .map(|w| linear(noise, w[0], w[1], dev))
             .collect::<girl_grounding::Result<Vec<_>>>()?;
         Ok(Self { layers })
     }
@@ -658,7 +658,7 @@ impl Mlp {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         for (i, layer) in self.layers.iter().enumerate() {
-            h = layer.forward(&h)?;
+            h = layer.fwd_ops(&h)?;
             if i + 1 < self.layers.len() {
                 h = h.elu(1.0)?;
             }
@@ -676,17 +676,14 @@ impl Mlp {
 
     /// A copy with variables of its own (a target network).
     fn copy(&self) -> Result<Self> {
-        let var = |v: &Var| Var::from_tensor(&v.as_tensor().copy()?);
+        let var = |t: &Tensor| -> Result<Tensor> {
+            Ok(Var::from_tensor(&t.copy()?)?.as_tensor().clone())
+        };
         let layers = self
             .layers
             .iter()
-            .map(|l| {
-                Ok(Linear {
-                    weight: var(&l.weight)?,
-                    bias: var(&l.bias)?,
-                })
-            })
-            .collect::<candle_core::Result<Vec<_>>>()?;
+            .map(|l| Ok(Linear::new(var(&l.w)?, l.b.as_ref().map(var).transpose()?)?))
+            .collect::<Result<Vec<_>>>()?;
         Ok(Self { layers })
     }
 

@@ -1,6 +1,7 @@
 //! The GIRL agent: world model + grounder + trust region + actor–critic, and one training
 //! update (alg:girl's inner loop).
 
+use std::borrow::Cow;
 use std::collections::HashMap;
 
 use candle_core::{Device, Tensor, Var};
@@ -15,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::actor_critic::ActorCritic;
 use crate::batch::single;
 use crate::normalise::StateNorm;
-use crate::replay::StepLayout;
+use crate::replay::{Batch, StepLayout};
 use crate::Result;
 
 mod prepare;
@@ -132,10 +133,10 @@ impl Agent {
             actor_critic: ac,
         } = parts;
         cfg.validate()?;
-        if grounder.dim() != wm.config().grounding_dim {
+        if grounder.dim() != wm.config().d_g {
             return Err(TraitsError::shape(
-                "grounder output vs world-model grounding_dim",
-                wm.config().grounding_dim,
+                "grounder output vs world-model d_g",
+                wm.config().d_g,
                 grounder.dim(),
             )
             .into());
@@ -219,15 +220,47 @@ impl Agent {
         mut episodes: Vec<Vec<Vec<f32>>>,
         steps: usize,
     ) -> Result<Option<Vec<f32>>> {
-        if let Some(norm) = &self.state_norm {
-            for s in episodes.iter_mut().flatten() {
-                norm.apply(s);
-            }
+        for s in episodes.iter_mut().flatten() {
+            self.normalise_in_place(s);
         }
         match self.grounder.training_mut() {
             Some(t) => Ok(t.pretrain_on_episodes(&episodes, steps, &mut self.noise)?),
             None => Ok(None),
         }
+    }
+
+    /// States rows normalised in place by the state normaliser (unchanged without one). The
+    /// world model, the grounder and the policy read states only through this and the two
+    /// helpers below, so that they all see the same scale.
+    pub(crate) fn normalise_in_place(&self, states: &mut [f32]) {
+        if let Some(n) = &self.state_norm {
+            n.apply(states);
+        }
+    }
+
+    /// `obs` with its state normalised (borrowed when there is nothing to change).
+    pub(crate) fn normalised_obs<'a>(&self, obs: &'a Observation) -> Cow<'a, Observation> {
+        match (&self.state_norm, &obs.state) {
+            (Some(_), Some(_)) => {
+                let mut o = obs.clone();
+                if let Some(s) = o.state.as_mut() {
+                    self.normalise_in_place(s);
+                }
+                Cow::Owned(o)
+            }
+            _ => Cow::Borrowed(obs),
+        }
+    }
+
+    /// `batch` with its states and history states normalised (borrowed without a normaliser).
+    pub(crate) fn normalised_batch<'a>(&self, batch: &'a Batch) -> Cow<'a, Batch> {
+        if self.state_norm.is_none() {
+            return Cow::Borrowed(batch);
+        }
+        let mut b = batch.clone();
+        self.normalise_in_place(&mut b.states);
+        self.normalise_in_place(&mut b.history_states);
+        Cow::Owned(b)
     }
 
     /// Whether the agent wants a state normaliser fitted and has none yet.
@@ -268,19 +301,8 @@ impl Agent {
         explore: bool,
     ) -> Result<Vec<f32>> {
         let dev = self.wm.device().clone();
-        let normalised;
-        let obs = match (&self.state_norm, &obs.state) {
-            (Some(n), Some(s)) => {
-                let mut o = obs.clone();
-                let mut s = s.clone();
-                n.apply(&mut s);
-                o.state = Some(s);
-                normalised = o;
-                &normalised
-            }
-            _ => obs,
-        };
-        let o = single(obs, &self.layout, &dev)?;
+        let obs = self.normalised_obs(obs);
+        let o = single(&obs, &self.layout, &dev)?;
         let prev = Tensor::from_vec(state.prev_action.clone(), (1, self.layout.action_dim), &dev)?;
         let first = Tensor::new(&[if is_first { 1f32 } else { 0.0 }], &dev)?;
         state.latent = self

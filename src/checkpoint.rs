@@ -19,6 +19,30 @@ use serde::{de::DeserializeOwned, Serialize};
 use crate::fsio::{atomic_write, read};
 use crate::{Error, Result};
 
+/// The metadata key of the tensor file's format version.
+const FORMAT_KEY: &str = "girl.format";
+
+/// The format this build writes. Format 2 stores the grounders' linear layers as girl-nn's
+/// `Linear`, `W` `[in, out]`; format 1 (files without the key) stored them `[out, in]`.
+pub const FORMAT: u32 = 2;
+
+/// Refuses a file this build would misread: a format from a newer build, or a format-1 file
+/// holding grounder matrices (square ones could not be told from their transposes).
+fn check_format(path: &Path, format: u32, tensors: &HashMap<String, Tensor>) -> Result<()> {
+    let old_layout = format < 2
+        && tensors
+            .iter()
+            .any(|(k, t)| k.contains("grounder.") && t.rank() == 2);
+    if format > FORMAT || old_layout {
+        return Err(Error::CheckpointFormat {
+            path: path.to_path_buf(),
+            found: format,
+            supported: FORMAT,
+        });
+    }
+    Ok(())
+}
+
 /// Where a run's checkpoints live.
 #[derive(Clone, Debug)]
 pub struct CheckpointStore {
@@ -65,8 +89,10 @@ impl CheckpointStore {
             .into_iter()
             .map(|(k, t)| Ok((k, t.contiguous()?)))
             .collect::<std::result::Result<_, candle_core::Error>>()?;
-        let bytes = safetensors::tensor::serialize(contiguous.iter().map(|(k, t)| (*k, t)), None)
-            .map_err(|e| girl_traits::Error::external("checkpoint encoding", e))?;
+        let meta = HashMap::from([(FORMAT_KEY.to_string(), FORMAT.to_string())]);
+        let bytes =
+            safetensors::tensor::serialize(contiguous.iter().map(|(k, t)| (*k, t)), Some(meta))
+                .map_err(|e| girl_traits::Error::external("checkpoint encoding", e))?;
         atomic_write(&dir.join("tensors.safetensors"), &bytes)?;
         let json = serde_json::to_vec_pretty(state)
             .map_err(|e| girl_traits::Error::external("checkpoint state", e))?;
@@ -126,6 +152,11 @@ impl CheckpointStore {
         let bytes = read(&tpath)?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, device)
             .map_err(|e| Error::corrupt(&tpath, e.to_string()))?;
+        let format = safetensors::SafeTensors::read_metadata(&bytes)
+            .ok()
+            .and_then(|(_, m)| m.metadata().as_ref()?.get(FORMAT_KEY)?.parse::<u32>().ok())
+            .unwrap_or(1);
+        check_format(&tpath, format, &tensors)?;
         let spath = dir.join("state.json");
         let state = serde_json::from_slice(&read(&spath)?)
             .map_err(|e| Error::corrupt(&spath, e.to_string()))?;
@@ -177,6 +208,42 @@ mod tests {
         let err = store.latest::<u64>(&Device::Cpu).unwrap_err();
         assert!(
             matches!(err, Error::Corrupt { .. }) && err.to_string().contains("ckpt-000000000030"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&run).unwrap();
+    }
+
+    #[test]
+    fn refuses_format_one_grounder_matrices_and_newer_formats() {
+        let run = tmp("fmt");
+        let store = CheckpointStore::new(&run, 2);
+        let m = Tensor::zeros((3, 3), candle_core::DType::F32, &Device::Cpu).unwrap();
+        store
+            .save(5, &[("grounder.0".into(), m.clone())], &5u64)
+            .unwrap();
+        assert_eq!(store.latest::<u64>(&Device::Cpu).unwrap().unwrap().step, 5);
+        // the same tensors without the format key: a format-1 file
+        let f = run.join("checkpoints/ckpt-000000000005/tensors.safetensors");
+        let old = safetensors::tensor::serialize([("grounder.0", &m)], None).unwrap();
+        std::fs::write(&f, old).unwrap();
+        let err = store.latest::<u64>(&Device::Cpu).unwrap_err();
+        assert!(
+            matches!(err, Error::CheckpointFormat { found: 1, .. })
+                && err.to_string().contains("ckpt-000000000005"),
+            "{err}"
+        );
+        // a format-1 file without grounder matrices (a NoGround run) still loads
+        let v = Tensor::zeros(3, candle_core::DType::F32, &Device::Cpu).unwrap();
+        let old = safetensors::tensor::serialize([("grounder.0", &v), ("wm.w", &m)], None).unwrap();
+        std::fs::write(&f, old).unwrap();
+        assert!(store.latest::<u64>(&Device::Cpu).unwrap().is_some());
+        // a newer format
+        let meta = HashMap::from([(FORMAT_KEY.to_string(), "99".to_string())]);
+        let new = safetensors::tensor::serialize([("w", &v)], Some(meta)).unwrap();
+        std::fs::write(&f, new).unwrap();
+        let err = store.latest::<u64>(&Device::Cpu).unwrap_err();
+        assert!(
+            matches!(err, Error::CheckpointFormat { found: 99, .. }),
             "{err}"
         );
         std::fs::remove_dir_all(&run).unwrap();

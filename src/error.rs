@@ -28,6 +28,20 @@ pub enum Error {
         /// What is wrong with it.
         reason: String,
     },
+    /// A checkpoint written in a format this build does not read.
+    #[error(
+        "{path} is checkpoint format {found}; this build reads format {supported} (format 1 \
+         stored the grounders' linear layers as [out, in]: resume such a run with the build that \
+         wrote it, or start it again)"
+    )]
+    CheckpointFormat {
+        /// The tensor file.
+        path: PathBuf,
+        /// Its format.
+        found: u32,
+        /// The format this build writes.
+        supported: u32,
+    },
     /// A loss became NaN or infinite: the run stops and keeps its last good checkpoint.
     #[error("{what} is {value}: training stopped; the last good checkpoint is kept")]
     NonFiniteLoss {

@@ -135,10 +135,10 @@ impl AgentConfig {
                 .into());
             }
         }
-        if self.grounder.d_g() != self.rssm.grounding_dim {
+        if self.grounder.d_g() != self.rssm.d_g {
             return Err(TraitsError::shape(
-                "grounder d_g vs rssm grounding_dim",
-                self.rssm.grounding_dim,
+                "grounder d_g vs rssm d_g",
+                self.rssm.d_g,
                 self.grounder.d_g(),
             )
             .into());
@@ -178,7 +178,7 @@ impl Preset {
             let base = if paper {
                 Dinov2GrounderConfig::paper()
             } else {
-                Dinov2GrounderConfig::cpu_small()
+                Dinov2GrounderConfig::small()
             };
             Ok(Dinov2GrounderConfig { weights, ..base })
         };
@@ -186,7 +186,7 @@ impl Preset {
             if paper {
                 MsaeConfig::paper(d)
             } else {
-                MsaeConfig::cpu_small(d)
+                MsaeConfig::small(d)
             }
         };
         let grounded = || -> Result<GrounderConfig> {
@@ -213,7 +213,7 @@ impl Preset {
                 GrounderConfig::Vae(if paper {
                     VaeConfig::paper()
                 } else {
-                    VaeConfig::cpu_small()
+                    VaeConfig::small()
                 })
             }
             Self::Distill => {
@@ -229,14 +229,14 @@ impl Preset {
                     student: if paper {
                         StudentConfig::paper()
                     } else {
-                        StudentConfig::cpu_small()
+                        StudentConfig::small()
                     },
                     ..DistillingConfig::default()
                 })
             }
         };
         let mut grounder = grounder;
-        set_d_g(&mut grounder, rssm.grounding_dim);
+        set_d_g(&mut grounder, rssm.d_g);
         let warm = if paper {
             WarmStart::default()
         } else {

@@ -29,7 +29,7 @@ mod rundir;
 use config::make_env;
 pub use config::{env_spec, RunConfig};
 pub use eval::EvalReport;
-use rundir::{append_metrics, record, truncate_metrics};
+use rundir::{append_metrics, store, truncate_metrics};
 
 /// The counters and RNG streams of a run, saved with each checkpoint.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -351,17 +351,7 @@ impl Trainer {
             seed,
             action_noise.rng(),
             |agent, t| {
-                let f = agent.replay_features(t.obs)?;
-                let row = record(
-                    task,
-                    t.obs,
-                    f.as_deref(),
-                    t.action,
-                    t.reward,
-                    t.first,
-                    t.terminal,
-                );
-                replays[task].push(&row)?;
+                store(agent, &mut replays[task], task, t)?;
                 if !t.first {
                     state.env_step += 1;
                     let due = state.env_step >= cfg.prefill

@@ -227,7 +227,7 @@ fn window_grounding_matches_the_episode_stream() {
     let dev = Device::Cpu;
     let g = MsaeConfig {
         d_g: 8,
-        ..MsaeConfig::cpu_small(3)
+        ..MsaeConfig::small(3)
     }
     .build(&dev)
     .unwrap();

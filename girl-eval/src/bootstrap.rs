@@ -25,7 +25,7 @@ pub const BLOCK: usize = 512;
 
 /// How an interval is read off the bootstrap distribution.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "snake_case")]
 pub enum IntervalMethod {
     /// The `α/2` and `1 − α/2` percentiles of the replicates (rliable's default).
     #[default]

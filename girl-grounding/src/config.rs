@@ -74,7 +74,7 @@ mod tests {
         for c in [
             GrounderConfig::default(),
             GrounderConfig::Msae(MsaeConfig::paper(24)),
-            GrounderConfig::Vae(VaeConfig::cpu_small()),
+            GrounderConfig::Vae(VaeConfig::small()),
             GrounderConfig::DistilledCnn(DistillingConfig::default()),
             GrounderConfig::Constant(ConstantConfig::default()),
         ] {

@@ -49,7 +49,7 @@ impl Dinov2GrounderConfig {
     }
 
     /// A CPU-friendly setting: ViT-S/14 weights, frames kept at 56×56 (16 patches).
-    pub fn cpu_small() -> Self {
+    pub fn small() -> Self {
         Self {
             weights: PathBuf::from("dinov2-small/model.safetensors"),
             preprocess: Preprocess {

@@ -19,7 +19,7 @@ use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use girl_traits::{Grounder, GrounderInput, GrounderTraining, Noise, ObsBatch};
 use serde::{Deserialize, Serialize};
 
-use crate::nn::{softmax_last, LayerNorm, Linear};
+use crate::nn::{linear, softmax_last, LayerNorm, Linear};
 use crate::proj::Projection;
 use crate::{GroundingError, Result};
 
@@ -99,7 +99,7 @@ impl MsaeConfig {
     }
 
     /// A small CPU preset: two layers, 32 wide, 1000 pretraining steps.
-    pub fn cpu_small(state_dim: usize) -> Self {
+    pub fn small(state_dim: usize) -> Self {
         Self {
             d_model: 32,
             layers: 2,
@@ -298,21 +298,21 @@ impl MsaeGrounder {
         for _ in 0..cfg.layers {
             blocks.push(Block {
                 ln1: LayerNorm::new(d, 1e-5, device)?,
-                qkv: Linear::new(&mut noise, d, 3 * d, device)?,
-                out: Linear::new(&mut noise, d, d, device)?,
+                qkv: linear(&mut noise, d, 3 * d, device)?,
+                out: linear(&mut noise, d, d, device)?,
                 ln2: LayerNorm::new(d, 1e-5, device)?,
-                ff1: Linear::new(&mut noise, d, cfg.ff, device)?,
-                ff2: Linear::new(&mut noise, cfg.ff, d, device)?,
+                ff1: linear(&mut noise, d, cfg.ff, device)?,
+                ff2: linear(&mut noise, cfg.ff, d, device)?,
             });
         }
         Ok(Self {
-            embed: Linear::new(&mut noise, cfg.state_dim, d, device)?,
+            embed: linear(&mut noise, cfg.state_dim, d, device)?,
             mask_token: Var::from_tensor(&(noise.randn(d, DType::F32, device)? * 0.02)?)?,
             pos: sinusoidal_positions(cfg.window, d, device)?,
             blocks,
             ln_f: LayerNorm::new(d, 1e-5, device)?,
-            head1: Linear::new(&mut noise, d, d, device)?,
-            head2: Linear::new(&mut noise, d, cfg.state_dim, device)?,
+            head1: linear(&mut noise, d, d, device)?,
+            head2: linear(&mut noise, d, cfg.state_dim, device)?,
             proj: Projection::new(&mut noise, d, cfg.d_g, device)?,
             cfg,
         })
@@ -368,7 +368,7 @@ impl MsaeGrounder {
         let x = window
             .to_dtype(DType::F32)?
             .broadcast_mul(&valid.unsqueeze(2)?)?;
-        let mut x = self.embed.forward(&x)?;
+        let mut x = self.embed.fwd_ops(&x)?;
         if let Some(m) = mask {
             let m = m.unsqueeze(2)?;
             let keep = (1.0 - &m)?;
@@ -382,7 +382,7 @@ impl MsaeGrounder {
             let h = b.ln1.forward(&x)?;
             let qkv = b
                 .qkv
-                .forward(&h)?
+                .fwd_ops(&h)?
                 .reshape((n, w, 3, heads, dh))?
                 .permute((2, 0, 3, 1, 4))?;
             let q = (qkv.get(0)?.contiguous()? * (dh as f64).powf(-0.5))?;
@@ -390,9 +390,9 @@ impl MsaeGrounder {
             let v = qkv.get(2)?.contiguous()?;
             let att = softmax_last(&q.matmul(&k.t()?)?.broadcast_add(&bias)?)?;
             let a = att.matmul(&v)?.transpose(1, 2)?.reshape((n, w, d))?;
-            x = (x + b.out.forward(&a)?)?;
+            x = (x + b.out.fwd_ops(&a)?)?;
             let h = b.ln2.forward(&x)?;
-            x = (&x + b.ff2.forward(&b.ff1.forward(&h)?.gelu_erf()?)?)?;
+            x = (&x + b.ff2.fwd_ops(&b.ff1.fwd_ops(&h)?.gelu_erf()?)?)?;
         }
         self.ln_f.forward(&x)
     }
@@ -433,7 +433,7 @@ impl MsaeGrounder {
         let valid = self.check(window, Some(valid))?;
         let mask = (mask.to_dtype(DType::F32)? * &valid)?;
         let h = self.encode(window, &valid, Some(&mask))?;
-        let recon = self.head2.forward(&self.head1.forward(&h)?.gelu_erf()?)?;
+        let recon = self.head2.fwd_ops(&self.head1.fwd_ops(&h)?.gelu_erf()?)?;
         let target = window
             .to_dtype(DType::F32)?
             .broadcast_mul(&valid.unsqueeze(2)?)?;

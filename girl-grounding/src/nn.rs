@@ -12,38 +12,20 @@ pub fn uniform_var(noise: &mut Noise, dims: &[usize], bound: f64, device: &Devic
     Ok(Var::from_tensor(&((u * (2.0 * bound))? - bound)?)?)
 }
 
-/// A fully connected layer `y = x Wᵀ + b` (`W: [out, in]`, PyTorch layout and init).
-#[derive(Clone, Debug)]
-pub struct Linear {
-    /// `[out, in]`.
-    pub weight: Var,
-    /// `[out]`.
-    pub bias: Var,
-}
+pub use girl_nn::Linear;
 
-impl Linear {
-    /// PyTorch's default init: U(±1/√in) for weight and bias.
-    pub fn new(noise: &mut Noise, inp: usize, out: usize, device: &Device) -> Result<Self> {
-        let bound = 1.0 / (inp as f64).sqrt();
-        Ok(Self {
-            weight: uniform_var(noise, &[out, inp], bound, device)?,
-            bias: uniform_var(noise, &[out], bound, device)?,
-        })
-    }
-
-    /// Applies the layer to `[..., in]`.
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(x.broadcast_matmul(&self.weight.as_tensor().t()?)?
-            .broadcast_add(self.bias.as_tensor())?)
-    }
-
-    /// Named variables under `prefix`.
-    pub fn named(&self, prefix: &str) -> Vec<(String, Var)> {
-        vec![
-            (format!("{prefix}.weight"), self.weight.clone()),
-            (format!("{prefix}.bias"), self.bias.clone()),
-        ]
-    }
+/// A trainable [`Linear`] `in → out` (`W` `[in, out]`) with PyTorch's default init, U(±1/√in)
+/// for weight and bias. The weight is drawn in PyTorch's `[out, in]` order and transposed, so
+/// that a seed gives the values `torch.nn.Linear` would hold, in girl-nn's layout.
+pub fn linear(noise: &mut Noise, inp: usize, out: usize, device: &Device) -> Result<Linear> {
+    let bound = 1.0 / (inp as f64).sqrt();
+    let w = uniform_var(noise, &[out, inp], bound, device)?;
+    let w = Var::from_tensor(&w.as_tensor().t()?.contiguous()?)?;
+    let b = uniform_var(noise, &[out], bound, device)?;
+    Ok(Linear::new(
+        w.as_tensor().clone(),
+        Some(b.as_tensor().clone()),
+    )?)
 }
 
 /// A LayerNorm with trainable affine parameters that back-propagates

@@ -4,10 +4,10 @@
 use candle_core::{Device, Tensor, Var};
 use girl_traits::Noise;
 
-use crate::nn::{LayerNorm, Linear};
+use crate::nn::{linear, LayerNorm, Linear};
 use crate::Result;
 
-/// `W_proj ∈ R^{d_g×d_c}`, `b_proj ∈ R^{d_g}` and the LayerNorm's affine parameters: the only
+/// `W_proj` (stored `[d_c, d_g]`, the transpose of eq:ct's `d_g×d_c`), `b_proj ∈ R^{d_g}` and the LayerNorm's affine parameters: the only
 /// variables of a frozen-backbone grounder that train.
 #[derive(Clone, Debug)]
 pub struct Projection {
@@ -21,30 +21,32 @@ impl Projection {
     /// A fresh projection `d_c → d_g`.
     pub fn new(noise: &mut Noise, d_c: usize, d_g: usize, device: &Device) -> Result<Self> {
         Ok(Self {
-            linear: Linear::new(noise, d_c, d_g, device)?,
+            linear: linear(noise, d_c, d_g, device)?,
             ln: LayerNorm::new(d_g, 1e-5, device)?,
         })
     }
 
     /// `d_c`.
     pub fn in_dim(&self) -> usize {
-        self.linear.weight.dims()[1]
+        self.linear.input()
     }
 
     /// `d_g`.
     pub fn out_dim(&self) -> usize {
-        self.linear.weight.dims()[0]
+        self.linear.output()
     }
 
     /// `W_proj f` without the bias (the distillation target of eq:distill is `sg(W_proj Φ(o))`).
     pub fn linear_no_bias(&self, f: &Tensor) -> Result<Tensor> {
-        Ok(f.broadcast_matmul(&self.linear.weight.as_tensor().t()?)?)
+        Ok(f.broadcast_matmul(&self.linear.w)?)
     }
 
     /// `LN(y + b_proj)` for a pre-bias projection `y` (teacher's `W_proj Φ(o)` or a student's output).
     pub fn finish(&self, y: &Tensor) -> Result<Tensor> {
-        self.ln
-            .forward(&y.broadcast_add(self.linear.bias.as_tensor())?)
+        match &self.linear.b {
+            Some(b) => self.ln.forward(&y.broadcast_add(b)?),
+            None => self.ln.forward(y),
+        }
     }
 
     /// `LN(W_proj f + b_proj)` for features `[N, d_c]`.
@@ -58,7 +60,7 @@ impl Projection {
             )
             .into());
         }
-        self.ln.forward(&self.linear.forward(f)?)
+        self.ln.forward(&self.linear.fwd_ops(f)?)
     }
 
     /// Named variables under `prefix` (`prefix.proj.weight`, …).

@@ -14,7 +14,7 @@ use girl_traits::Noise;
 use serde::{Deserialize, Serialize};
 
 use crate::dinov2::{IMAGENET_MEAN, IMAGENET_STD};
-use crate::nn::{param_count, Conv2d, Linear};
+use crate::nn::{linear, param_count, Conv2d, Linear};
 use crate::{GroundingError, Result};
 
 /// The student's shape.
@@ -52,7 +52,7 @@ impl StudentConfig {
     }
 
     /// A small CPU preset (one unit per stage).
-    pub fn cpu_small() -> Self {
+    pub fn small() -> Self {
         Self {
             units_per_stage: 1,
             ..Self::paper()
@@ -130,7 +130,7 @@ impl StudentCnn {
         }
         Ok(Self {
             units,
-            head: Linear::new(&mut noise, c_in, cfg.d_g, device)?,
+            head: linear(&mut noise, c_in, cfg.d_g, device)?,
             in_channels: cfg.in_channels,
         })
     }
@@ -164,7 +164,7 @@ impl StudentCnn {
             x = (skip + branch)?.relu()?;
         }
         let pooled = x.mean(3)?.mean(2)?;
-        self.head.forward(&pooled)
+        Ok(self.head.fwd_ops(&pooled)?)
     }
 
     /// Every variable by name.
@@ -200,7 +200,7 @@ mod tests {
     fn paper_student_has_about_1_1m_parameters() {
         let s = StudentCnn::new(&StudentConfig::paper(), &Device::Cpu).unwrap();
         assert_eq!(s.param_count(), 1_105_392);
-        let small = StudentCnn::new(&StudentConfig::cpu_small(), &Device::Cpu).unwrap();
+        let small = StudentCnn::new(&StudentConfig::small(), &Device::Cpu).unwrap();
         assert_eq!(small.param_count(), 321_072);
         let y = small
             .forward(&Tensor::zeros((2, 3, 64, 64), DType::F32, &Device::Cpu).unwrap())

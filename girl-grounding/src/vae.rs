@@ -15,7 +15,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use girl_traits::{Grounder, GrounderInput, GrounderTraining, Noise, ObsBatch};
 use serde::{Deserialize, Serialize};
 
-use crate::nn::{param_count, Conv2d, Linear};
+use crate::nn::{linear, param_count, Conv2d, Linear};
 use crate::proj::Projection;
 use crate::{GroundingError, Result};
 
@@ -41,7 +41,7 @@ pub struct VaeConfig {
 
 impl Default for VaeConfig {
     fn default() -> Self {
-        Self::cpu_small()
+        Self::small()
     }
 }
 
@@ -50,7 +50,7 @@ impl VaeConfig {
     pub fn paper() -> Self {
         let base = Self {
             width: 1,
-            ..Self::cpu_small()
+            ..Self::small()
         };
         Self {
             width: base.width_for_params(crate::Dinov2Config::base().param_count()),
@@ -59,7 +59,7 @@ impl VaeConfig {
     }
 
     /// A small CPU preset (w = 16).
-    pub fn cpu_small() -> Self {
+    pub fn small() -> Self {
         Self {
             width: 16,
             image_size: 64,
@@ -155,8 +155,8 @@ impl VaeGrounder {
             .map(|c| Conv2d::new(&mut noise, c[0], c[1], 4, 2, 1, device))
             .collect::<Result<Vec<_>>>()?;
         let flat = 8 * w * (cfg.image_size / 16).pow(2);
-        let enc_out = Linear::new(&mut noise, flat, 2 * cfg.latent, device)?;
-        let dec_in = Linear::new(&mut noise, cfg.latent, flat, device)?;
+        let enc_out = linear(&mut noise, flat, 2 * cfg.latent, device)?;
+        let dec_in = linear(&mut noise, cfg.latent, flat, device)?;
         let dchans = [8 * w, 4 * w, 2 * w, w, cfg.channels];
         let dec = dchans
             .windows(2)
@@ -199,7 +199,7 @@ impl VaeGrounder {
             x = c.forward(&x)?.relu()?;
         }
         let n = x.dim(0)?;
-        let z = self.enc_out.forward(&x.reshape((n, ()))?)?;
+        let z = self.enc_out.fwd_ops(&x.reshape((n, ()))?)?;
         let l = self.cfg.latent;
         Ok((z.narrow(1, 0, l)?, z.narrow(1, l, l)?.clamp(-10f32, 10f32)?))
     }
@@ -210,7 +210,7 @@ impl VaeGrounder {
         let g = self.cfg.image_size / 16;
         let mut x = self
             .dec_in
-            .forward(z)?
+            .fwd_ops(z)?
             .reshape((n, 8 * self.cfg.width, g, g))?;
         for (i, c) in self.dec.iter().enumerate() {
             let (_, _, h, w) = x.dims4()?;
@@ -264,7 +264,7 @@ impl VaeGrounder {
             .iter()
             .flat_map(|c| [c.weight.clone(), c.bias.clone()])
             .collect();
-        vars.extend([self.enc_out.weight.clone(), self.enc_out.bias.clone()]);
+        vars.extend(self.enc_out.named("").into_iter().map(|(_, v)| v));
         param_count(&vars)
     }
 }
@@ -323,10 +323,10 @@ mod tests {
             "w = {}, {p} vs {target}",
             paper.width
         );
-        let small = VaeConfig::cpu_small().build(&Device::Cpu).unwrap();
+        let small = VaeConfig::small().build(&Device::Cpu).unwrap();
         assert_eq!(
             small.encoder_param_count(),
-            VaeConfig::cpu_small().encoder_params(16)
+            VaeConfig::small().encoder_params(16)
         );
     }
 }

@@ -91,7 +91,7 @@ fn frozen_backbone_unchanged_after_an_optimiser_step() {
     let obs = frames(2, 28);
     let px = obs.pixels.as_ref().unwrap();
     let feats_before = values(&g.features(px).unwrap());
-    let w_before = values(g.projection().linear.weight.as_tensor());
+    let w_before = values(&g.projection().linear.w);
     let mut opt = AdamW::new(
         g.vars(),
         ParamsAdamW {
@@ -118,7 +118,7 @@ fn frozen_backbone_unchanged_after_an_optimiser_step() {
         "the backbone moved"
     );
     assert_ne!(
-        values(g.projection().linear.weight.as_tensor()),
+        values(&g.projection().linear.w),
         w_before,
         "W_proj did not train"
     );
@@ -126,7 +126,7 @@ fn frozen_backbone_unchanged_after_an_optimiser_step() {
 
 #[test]
 fn msae_conforms_with_padded_windows() {
-    let g = MsaeConfig::cpu_small(5).build(&Device::Cpu).unwrap();
+    let g = MsaeConfig::small(5).build(&Device::Cpu).unwrap();
     assert_eq!(g.input(), GrounderInput::StateWindow { window: 16 });
     let window = Noise::new(2)
         .randn((4, 16, 5), DType::F32, &Device::Cpu)
@@ -160,7 +160,7 @@ fn vae_conforms_and_trains_end_to_end() {
         image_size: 32,
         latent: 32,
         d_g: 8,
-        ..VaeConfig::cpu_small()
+        ..VaeConfig::small()
     };
     let g = cfg.build(&Device::Cpu).unwrap();
     check_grounder(&g, &frames(3, 32)).unwrap();
@@ -226,7 +226,7 @@ fn distilling_conforms_before_and_after_retirement() {
         teacher(8),
         &StudentConfig {
             d_g: 8,
-            ..StudentConfig::cpu_small()
+            ..StudentConfig::small()
         },
         distill,
     )
@@ -235,7 +235,7 @@ fn distilling_conforms_before_and_after_retirement() {
     check_grounder(&g, &obs).unwrap();
     let teacher_c = values(&g.ground(&obs).unwrap());
     let px = obs.pixels.as_ref().unwrap().clone();
-    let w_before = values(g.teacher().projection().linear.weight.as_tensor());
+    let w_before = values(&g.teacher().projection().linear.w);
     assert_eq!(
         g.distill_step(&px, 5).unwrap(),
         DistillStep {
@@ -255,7 +255,7 @@ fn distilling_conforms_before_and_after_retirement() {
     assert!(s2.retired_now);
     assert_eq!(g.retired_at(), Some(11));
     assert_eq!(
-        values(g.teacher().projection().linear.weight.as_tensor()),
+        values(&g.teacher().projection().linear.w),
         w_before,
         "distillation moved W_proj (sg violated)"
     );
@@ -300,7 +300,7 @@ fn student_learns_the_teacher_target() {
         &StudentConfig {
             d_g: 8,
             channels: vec![8, 16],
-            ..StudentConfig::cpu_small()
+            ..StudentConfig::small()
         },
         distill,
     )
@@ -326,7 +326,7 @@ fn distilling_through_the_trait_hooks() {
         teacher(8),
         &StudentConfig {
             d_g: 8,
-            ..StudentConfig::cpu_small()
+            ..StudentConfig::small()
         },
         distill,
     )
@@ -379,7 +379,7 @@ fn distilling_state_round_trips() {
                 d_g: 8,
                 channels: vec![8, 16],
                 seed: 3,
-                ..StudentConfig::cpu_small()
+                ..StudentConfig::small()
             },
             DistillConfig {
                 start_step: 0,
@@ -434,7 +434,7 @@ fn distilling_state_round_trips() {
 #[test]
 fn msae_and_vae_report_their_own_losses() {
     let mut noise = Noise::new(0);
-    let m = MsaeConfig::cpu_small(3).build(&Device::Cpu).unwrap();
+    let m = MsaeConfig::small(3).build(&Device::Cpu).unwrap();
     let obs = ObsBatch {
         window: Some(
             Noise::new(1)
@@ -449,7 +449,7 @@ fn msae_and_vae_report_their_own_losses() {
         image_size: 16,
         latent: 8,
         d_g: 4,
-        ..VaeConfig::cpu_small()
+        ..VaeConfig::small()
     }
     .build(&Device::Cpu)
     .unwrap();

@@ -23,7 +23,7 @@ fn msae_loss_falls_on_a_periodic_signal() {
     let data = WindowDataset::from_episodes(&episodes, 16, &Device::Cpu).unwrap();
     let g = MsaeConfig {
         seed: 3,
-        ..MsaeConfig::cpu_small(3)
+        ..MsaeConfig::small(3)
     }
     .build(&Device::Cpu)
     .unwrap();

@@ -1,8 +1,77 @@
 //! Layers candle-nn lacks in a usable form: a LayerNorm that back-propagates (candle-nn's fused
-//! `LayerNorm::forward` has no backward pass).
+//! `LayerNorm::forward` has no backward pass), and the fused dense layer's `Linear`.
 
-use candle_core::{Tensor, D};
+use candle_core::{Tensor, Var, D};
 use girl_traits::{Error, Result};
+
+use crate::dense::{dense, DenseAct};
+
+/// A fully connected layer `y = act(x·W + b)` with `W` `[in, out]` (transposed against
+/// PyTorch's `[out, in]`: the layout the fused [`dense`] op and the GEMM read without a copy).
+/// It holds tensors, not `Var`s: a model builds it from its variables (tracked, or detached for
+/// a forward without gradients) for each pass.
+#[derive(Clone, Debug)]
+pub struct Linear {
+    /// `[in, out]`.
+    pub w: Tensor,
+    /// `[out]`, if the layer has a bias.
+    pub b: Option<Tensor>,
+}
+
+impl Linear {
+    /// A layer from its weight `[in, out]` and optional bias `[out]`; checks the shapes.
+    pub fn new(w: Tensor, b: Option<Tensor>) -> Result<Self> {
+        let (_, out) = w.dims2()?;
+        if let Some(b) = &b {
+            if b.dims() != [out] {
+                return Err(Error::shape("linear bias", [out], b.dims()));
+            }
+        }
+        Ok(Self { w, b })
+    }
+
+    /// Input width.
+    pub fn input(&self) -> usize {
+        self.w.dims()[0]
+    }
+
+    /// Output width.
+    pub fn output(&self) -> usize {
+        self.w.dims()[1]
+    }
+
+    /// `x` `[N, in]` → `x·W + b` `[N, out]`.
+    pub fn fwd(&self, x: &Tensor) -> Result<Tensor> {
+        self.fwd_act(x, DenseAct::Identity)
+    }
+
+    /// `act(x·W + b)`, one fused op on the CPU ([`dense`]).
+    pub fn fwd_act(&self, x: &Tensor, act: DenseAct) -> Result<Tensor> {
+        Ok(dense(x, &self.w, self.b.as_ref(), act)?)
+    }
+
+    /// `x·W + b` for `x` `[..., in]` of any rank, in candle's ops (`broadcast_matmul`, then
+    /// the bias): the reference path, on any device.
+    pub fn fwd_ops(&self, x: &Tensor) -> Result<Tensor> {
+        let y = x.broadcast_matmul(&self.w)?;
+        Ok(match &self.b {
+            Some(b) => y.broadcast_add(b)?,
+            None => y,
+        })
+    }
+
+    /// The layer's variables as `{prefix}.weight` and `{prefix}.bias`: those of its tensors
+    /// that are `Var`s (a layer built from plain tensors, a detached view, has none).
+    pub fn named(&self, prefix: &str) -> Vec<(String, Var)> {
+        [(&self.w, "weight")]
+            .into_iter()
+            .chain(self.b.as_ref().map(|b| (b, "bias")))
+            .filter(|(t, _)| t.is_variable())
+            // `from_tensor` of a variable shares it (an `Ok` clone)
+            .filter_map(|(t, what)| Some((format!("{prefix}.{what}"), Var::from_tensor(t).ok()?)))
+            .collect()
+    }
+}
 
 /// LayerNorm over the last dimension, composed of differentiable ops:
 /// `(x − mean) / √(var + eps) · weight + bias`, with the biased variance (as PyTorch).

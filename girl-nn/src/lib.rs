@@ -41,7 +41,7 @@ pub mod state;
 
 pub use dense::DenseAct;
 pub use gemm::{gemm, Dst, MatRef, Mode, Packed, Rhs, Threads};
-pub use layers::layer_norm;
+pub use layers::{layer_norm, Linear};
 pub use optim::{clip_grad_norm, Adam, AdamParams};
 pub use simd::Kernel;
 pub use state::{restore_f64s, restore_tensor};

@@ -87,9 +87,7 @@ fn batch(cfg: &RssmConfig) -> SequenceBatch {
         rewards: noise.randn((B, T), DType::F32, &dev).unwrap(),
         is_first: Tensor::from_vec(first, (B, T), &dev).unwrap(),
         terminal: Tensor::zeros((B, T), DType::F32, &dev).unwrap(),
-        grounding: noise
-            .randn((B, T, cfg.grounding_dim), DType::F32, &dev)
-            .unwrap(),
+        grounding: noise.randn((B, T, cfg.d_g), DType::F32, &dev).unwrap(),
         tasks: None,
     }
 }

@@ -140,8 +140,9 @@ pub struct RssmConfig {
     pub embed: usize,
     /// Channels of the first conv layer; the CNN has `depth, 2·depth, 4·depth` (32/64/128).
     pub cnn_depth: usize,
-    /// Grounding dimension `d_g` (128).
-    pub grounding_dim: usize,
+    /// Grounding dimension `d_g` (128); `grounding_dim` in files written before 0.2.
+    #[serde(alias = "grounding_dim")]
+    pub d_g: usize,
     /// Number of tasks for the one-hot task embedding concatenated to `c` (sec:metaworld);
     /// 0 for none.
     pub tasks: usize,
@@ -176,7 +177,7 @@ impl RssmConfig {
             hidden: 512,
             embed: 512,
             cnn_depth: 32,
-            grounding_dim: 128,
+            d_g: 128,
             tasks: 0,
             ensemble: 5,
             projector_hidden: 128,
@@ -194,7 +195,7 @@ impl RssmConfig {
             hidden: 64,
             embed: 64,
             cnn_depth: 8,
-            grounding_dim: 16,
+            d_g: 16,
             ensemble: 3,
             projector_hidden: 32,
             ..Self::paper(obs, action_dim)
@@ -209,7 +210,7 @@ impl RssmConfig {
 
     /// The width of the conditioning vector `c' = [c, e_task]` that the prior's gate reads.
     pub fn cond_dim(&self) -> usize {
-        self.grounding_dim + self.tasks
+        self.d_g + self.tasks
     }
 
     /// The width of the feature `[h, z]` the heads read.
@@ -231,7 +232,7 @@ impl RssmConfig {
             ("stoch", self.stoch),
             ("hidden", self.hidden),
             ("embed", self.embed),
-            ("grounding_dim", self.grounding_dim),
+            ("d_g", self.d_g),
             ("ensemble (K)", self.ensemble),
             ("projector_hidden", self.projector_hidden),
         ];
@@ -394,5 +395,12 @@ mod tests {
         c.min_std = 0.0;
         assert!(c.validate().is_err());
         assert!(serde_json::from_str::<RssmConfig>(r#"{"nonsense": 1}"#).is_err());
+    }
+
+    #[test]
+    fn reads_the_old_name_of_d_g() {
+        let c: RssmConfig = serde_json::from_str(r#"{"grounding_dim": 7}"#).unwrap();
+        assert_eq!(c.d_g, 7);
+        assert!(serde_json::to_string(&c).unwrap().contains(r#""d_g":7"#));
     }
 }

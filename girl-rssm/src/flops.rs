@@ -33,10 +33,9 @@ pub fn forward_flops(c: &RssmConfig, b: usize, t: usize) -> f64 {
     f += 2.0 * n * (h * hid + hid * 2 * d) as f64; // posterior's recurrent part
     let k = c.ensemble as f64;
     f += 2.0 * n * (h * c.ensemble * hid) as f64 + 2.0 * k * n * (hid * 2 * d) as f64;
-    f += 2.0 * n * (c.cond_dim() * c.ensemble * c.grounding_dim) as f64
-        + 2.0 * k * n * (c.grounding_dim * d) as f64;
+    f += 2.0 * n * (c.cond_dim() * c.ensemble * c.d_g) as f64 + 2.0 * k * n * (c.d_g * d) as f64;
     f += 2.0 * mlp(n, [feat, hid, 1]); // reward, continue
-    f += mlp(n, [h, hid, c.grounding_dim]) + mlp(n, [d, c.projector_hidden, c.grounding_dim]);
+    f += mlp(n, [h, hid, c.d_g]) + mlp(n, [d, c.projector_hidden, c.d_g]);
     f
 }
 

@@ -27,7 +27,7 @@
 //!     rewards: Tensor::zeros((b, t), candle_core::DType::F32, &dev)?,
 //!     is_first: Tensor::zeros((b, t), candle_core::DType::F32, &dev)?,
 //!     terminal: Tensor::zeros((b, t), candle_core::DType::F32, &dev)?,
-//!     grounding: Tensor::zeros((b, t, cfg.grounding_dim), candle_core::DType::F32, &dev)?,
+//!     grounding: Tensor::zeros((b, t, cfg.d_g), candle_core::DType::F32, &dev)?,
 //!     tasks: None,
 //! };
 //! let mut trainer = ModelTrainer::new(&model, TrainConfig::default())?;

@@ -153,7 +153,7 @@ impl Rssm {
         let cont_target = batch.terminal.reshape(n)?.affine(-1.0, 1.0)?;
         let continuation = (softplus(&logit)? - (logit * cont_target)?)?;
 
-        let c = batch.grounding.reshape((n, cfg.grounding_dim))?;
+        let c = batch.grounding.reshape((n, cfg.d_g))?;
         let task_of: Option<Vec<usize>> = batch
             .tasks
             .as_ref()

@@ -226,7 +226,7 @@ impl Rssm {
         check_dims("rewards", &batch.rewards, &[b, t])?;
         check_dims("is_first", &batch.is_first, &[b, t])?;
         check_dims("terminal", &batch.terminal, &[b, t])?;
-        check_dims("grounding", &batch.grounding, &[b, t, c.grounding_dim])?;
+        check_dims("grounding", &batch.grounding, &[b, t, c.d_g])?;
         self.check_tasks(batch.tasks.as_deref(), b)?;
         Ok((b, t))
     }

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
 use crate::RssmConfig;
-use girl_nn::dense::{dense, DenseAct};
+use girl_nn::dense::DenseAct;
 
 /// The parameter groups of the world model; every variable name starts with its group's prefix.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -117,40 +117,25 @@ impl Source for View<'_> {
     }
 }
 
-/// `y = x·W + b` with `W` `[in, out]` (note: transposed against PyTorch's `[out, in]`).
-#[derive(Clone, Debug)]
-pub(crate) struct Linear {
-    pub w: Tensor,
-    pub b: Option<Tensor>,
-}
+pub(crate) use girl_nn::Linear;
 
-impl Linear {
-    pub fn new(
-        src: &mut dyn Source,
-        name: &str,
-        input: usize,
-        output: usize,
-        bias: bool,
-    ) -> Result<Self> {
-        let bound = 1.0 / (input as f64).sqrt();
-        let w = src.get(&format!("{name}.weight"), &[input, output], bound)?;
-        let b = if bias {
-            Some(src.get(&format!("{name}.bias"), &[output], bound)?)
-        } else {
-            None
-        };
-        Ok(Self { w, b })
-    }
-
-    /// `x` `[N, in]` → `[N, out]`.
-    pub fn fwd(&self, x: &Tensor) -> Result<Tensor> {
-        self.fwd_act(x, DenseAct::Identity)
-    }
-
-    /// `act(x·W + b)`, one fused op on CPU ([`girl_nn::dense`]).
-    pub fn fwd_act(&self, x: &Tensor, act: DenseAct) -> Result<Tensor> {
-        Ok(dense(x, &self.w, self.b.as_ref(), act)?)
-    }
+/// The layer `name` (`{name}.weight` `[in, out]`, `{name}.bias` `[out]` when `bias`) from `src`,
+/// both drawn from U(±1/√in) by an initialising source.
+pub(crate) fn linear(
+    src: &mut dyn Source,
+    name: &str,
+    input: usize,
+    output: usize,
+    bias: bool,
+) -> Result<Linear> {
+    let bound = 1.0 / (input as f64).sqrt();
+    let w = src.get(&format!("{name}.weight"), &[input, output], bound)?;
+    let b = if bias {
+        Some(src.get(&format!("{name}.bias"), &[output], bound)?)
+    } else {
+        None
+    };
+    Ok(Linear::new(w, b)?)
 }
 
 /// Two linear layers with an activation between.
@@ -164,14 +149,14 @@ pub(crate) struct Mlp2 {
 impl Mlp2 {
     pub fn new(src: &mut dyn Source, name: &str, dims: [usize; 3], act: DenseAct) -> Result<Self> {
         Ok(Self {
-            l1: Linear::new(src, &format!("{name}.0"), dims[0], dims[1], true)?,
-            l2: Linear::new(src, &format!("{name}.1"), dims[1], dims[2], true)?,
+            l1: linear(src, &format!("{name}.0"), dims[0], dims[1], true)?,
+            l2: linear(src, &format!("{name}.1"), dims[1], dims[2], true)?,
             act,
         })
     }
 
     pub fn fwd(&self, x: &Tensor) -> Result<Tensor> {
-        self.l2.fwd(&self.l1.fwd_act(x, self.act)?)
+        Ok(self.l2.fwd(&self.l1.fwd_act(x, self.act)?)?)
     }
 }
 
@@ -293,20 +278,20 @@ impl Params {
             }
             None => (None, None),
         };
-        let gru = Linear::new(src, "gru.0", d + c.action_dim + h, 3 * h, true)?;
-        let post_h = Linear::new(src, "posterior.h", h, hid, true)?;
-        let post_e = Linear::new(src, "posterior.embed", c.embed_dim(), hid, false)?;
-        let post_out = Linear::new(src, "posterior.out", hid, 2 * d, true)?;
+        let gru = linear(src, "gru.0", d + c.action_dim + h, 3 * h, true)?;
+        let post_h = linear(src, "posterior.h", h, hid, true)?;
+        let post_e = linear(src, "posterior.embed", c.embed_dim(), hid, false)?;
+        let post_out = linear(src, "posterior.out", hid, 2 * d, true)?;
         let b2 = 1.0 / (hid as f64).sqrt();
         let prior = PriorParams {
-            base1: Linear::new(src, "prior.base.0", h, k * hid, true)?,
+            base1: linear(src, "prior.base.0", h, k * hid, true)?,
             base2_w: src.get("prior.base.1.weight", &[k, hid, 2 * d], b2)?,
             base2_b: src.get("prior.base.1.bias", &[k, 1, 2 * d], b2)?,
-            gate_c: Linear::new(src, "prior.gate.c", c.cond_dim(), k * c.grounding_dim, true)?,
+            gate_c: linear(src, "prior.gate.c", c.cond_dim(), k * c.d_g, true)?,
             gate_g: src.get(
                 "prior.gate.g.weight",
-                &[k, c.grounding_dim, d],
-                1.0 / (c.grounding_dim as f64).sqrt(),
+                &[k, c.d_g, d],
+                1.0 / (c.d_g as f64).sqrt(),
             )?,
         };
         let dec_state = match c.obs.state_dim {
@@ -330,11 +315,11 @@ impl Params {
             dec_cnn,
             reward: Mlp2::new(src, "reward", [c.feat_dim(), hid, 1], DenseAct::Elu)?,
             cont: Mlp2::new(src, "continue", [c.feat_dim(), hid, 1], DenseAct::Elu)?,
-            semantic: Mlp2::new(src, "semantic", [h, hid, c.grounding_dim], DenseAct::Elu)?,
+            semantic: Mlp2::new(src, "semantic", [h, hid, c.d_g], DenseAct::Elu)?,
             projector: Mlp2::new(
                 src,
                 "projector",
-                [d, c.projector_hidden, c.grounding_dim],
+                [d, c.projector_hidden, c.d_g],
                 DenseAct::Relu,
             )?,
         })

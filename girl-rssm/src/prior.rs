@@ -32,7 +32,7 @@ impl EnsemblePrior {
     /// ([`crate::fused::heads`], CPU) or as candle ops.
     pub(crate) fn members_with(&self, h: &Tensor, c: &Tensor, fused: bool) -> Result<DiagGaussian> {
         let cfg = &self.cfg;
-        let (k, hid, d, dg) = (cfg.ensemble, cfg.hidden, cfg.stoch, cfg.grounding_dim);
+        let (k, hid, d, dg) = (cfg.ensemble, cfg.hidden, cfg.stoch, cfg.d_g);
         if h.rank() != 2 || h.dim(1)? != cfg.deter {
             return Err(shape(
                 "prior input h",
@@ -104,8 +104,8 @@ impl EnsemblePrior {
         let n = n as f64;
         2.0 * n * (c.deter * c.ensemble * c.hidden) as f64
             + 2.0 * k * n * (c.hidden * 2 * c.stoch) as f64
-            + 2.0 * n * (c.cond_dim() * c.ensemble * c.grounding_dim) as f64
-            + 2.0 * k * n * (c.grounding_dim * c.stoch) as f64
+            + 2.0 * n * (c.cond_dim() * c.ensemble * c.d_g) as f64
+            + 2.0 * k * n * (c.d_g * c.stoch) as f64
     }
 }
 

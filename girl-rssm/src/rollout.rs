@@ -13,20 +13,20 @@ use crate::MemberChoice;
 /// An imagined rollout of N trajectories for H steps.
 #[derive(Clone, Debug)]
 pub struct Imagined {
-    /// `h_0..h_H`, `[N, H+1, deter]` (index 0 is the start state).
+    /// `h_0..h_H`, `[H+1, N, deter]` (index 0 is the start state).
     pub h: Tensor,
-    /// `z_0..z_H`, `[N, H+1, stoch]`.
+    /// `z_0..z_H`, `[H+1, N, stoch]`.
     pub z: Tensor,
-    /// `a_0..a_{H−1}` from the policy, `[N, H, A]`; `a_τ` leads to state τ+1.
+    /// `a_0..a_{H−1}` from the policy, `[H, N, A]`; `a_τ` leads to state τ+1.
     pub actions: Tensor,
-    /// `ĉ_τ = Ψ(h_τ)` for τ = 1..H, `[N, H, d_g]`.
+    /// `ĉ_τ = Ψ(h_τ)` for τ = 1..H, `[H, N, d_g]`.
     pub c_hat: Tensor,
-    /// The K prior members at τ = 1..H, `[K, N, H, stoch]` (EIG as an intrinsic reward reads them).
+    /// The K prior members at τ = 1..H, `[K, H, N, stoch]` (EIG as an intrinsic reward reads them).
     pub members: DiagGaussian,
 }
 
 impl Imagined {
-    /// The features `[h, z]` of every state, `[N, H+1, deter + stoch]`.
+    /// The features `[h, z]` of every state, `[H+1, N, deter + stoch]`.
     pub fn feat(&self) -> Result<Tensor> {
         Ok(Tensor::cat(&[&self.h, &self.z], 2)?)
     }
@@ -141,11 +141,11 @@ impl Rssm {
             state = LatentState { h, z };
         }
         Ok(Imagined {
-            h: Tensor::stack(&hs, 1)?,
-            z: Tensor::stack(&zs, 1)?,
-            actions: Tensor::stack(&acts, 1)?,
-            c_hat: Tensor::stack(&chats, 1)?,
-            members: DiagGaussian::new(Tensor::stack(&means, 2)?, Tensor::stack(&stds, 2)?)?,
+            h: Tensor::stack(&hs, 0)?,
+            z: Tensor::stack(&zs, 0)?,
+            actions: Tensor::stack(&acts, 0)?,
+            c_hat: Tensor::stack(&chats, 0)?,
+            members: DiagGaussian::new(Tensor::stack(&means, 1)?, Tensor::stack(&stds, 1)?)?,
         })
     }
 

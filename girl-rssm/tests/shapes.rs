@@ -51,15 +51,16 @@ fn shapes_for_state_pixel_and_mixed_observations() {
                 &mut noise,
             )
             .unwrap();
-        assert_eq!(im.h.dims(), [b * t, 5, cfg.deter]);
-        assert_eq!(im.z.dims(), [b * t, 5, cfg.stoch]);
-        assert_eq!(im.actions.dims(), [b * t, 4, a_dim]);
-        assert_eq!(im.c_hat.dims(), [b * t, 4, cfg.grounding_dim]);
+        // time-major: [H(+1), N, ...]
+        assert_eq!(im.h.dims(), [5, b * t, cfg.deter]);
+        assert_eq!(im.z.dims(), [5, b * t, cfg.stoch]);
+        assert_eq!(im.actions.dims(), [4, b * t, a_dim]);
+        assert_eq!(im.c_hat.dims(), [4, b * t, cfg.d_g]);
         assert_eq!(
             im.members.mean().dims(),
-            [cfg.ensemble, b * t, 4, cfg.stoch]
+            [cfg.ensemble, 4, b * t, cfg.stoch]
         );
-        assert_eq!(im.feat().unwrap().dims(), [b * t, 5, cfg.feat_dim()]);
+        assert_eq!(im.feat().unwrap().dims(), [5, b * t, cfg.feat_dim()]);
 
         let feat = start.feat().unwrap();
         assert_eq!(model.reward(&feat).unwrap().dims(), [b * t]);
@@ -157,14 +158,11 @@ fn wrong_shaped_inputs_are_errors_not_panics() {
     assert!(prior
         .members_at(
             &h,
-            &Tensor::zeros((4, cfg.grounding_dim + 1), DType::F32, &dev).unwrap()
+            &Tensor::zeros((4, cfg.d_g + 1), DType::F32, &dev).unwrap()
         )
         .is_err());
     assert!(prior
-        .members_at(
-            &h,
-            &Tensor::zeros((3, cfg.grounding_dim), DType::F32, &dev).unwrap()
-        )
+        .members_at(&h, &Tensor::zeros((3, cfg.d_g), DType::F32, &dev).unwrap())
         .is_err());
 
     // with a task embedding: tasks are required and range-checked

@@ -87,10 +87,8 @@ impl Agent {
         }
         let horizon = horizon.min(len - prefix);
         let mut rng = girl_traits::Noise::new(task as u64);
-        let mut b = held.window(0, len)?;
-        if let Some(n) = self.state_norm() {
-            n.apply(&mut b.states);
-        }
+        let b = held.window(0, len)?;
+        let b = self.normalised_batch(&b);
         let dev = Device::Cpu;
         let layout = *self.layout();
         let obs = observations(&b, &layout, &dev)?;

@@ -58,23 +58,8 @@ impl Agent {
     /// one Adam step on eq:full (plus the grounder's own loss), then the trust region's update.
     fn world_model_step(&mut self, batch: &Batch, env_step: u64) -> Result<WorldModelStep> {
         let dev = self.wm.device().clone();
-        let normalised;
-        let batch = match &self.state_norm {
-            Some(n) => {
-                let norm = |v: &[f32]| {
-                    let mut v = v.to_vec();
-                    n.apply(&mut v);
-                    v
-                };
-                normalised = Batch {
-                    states: norm(&batch.states),
-                    history_states: norm(&batch.history_states),
-                    ..batch.clone()
-                };
-                &normalised
-            }
-            None => batch,
-        };
+        let batch = self.normalised_batch(batch);
+        let batch = &*batch;
         let obs = observations(batch, &self.layout, &dev)?;
         let input = grounder_batch(self.grounder.as_ref(), batch, &obs, &self.layout, &dev)?;
         let c =
@@ -144,7 +129,7 @@ impl Agent {
 
     /// H imagined steps from every start state with the actor's samples and ĉ = Ψ(h): the
     /// time-major trajectory the actor–critic reads (rewards + α·EIG of the ensemble along it)
-    /// and the EIG bonus `[N, H]`.
+    /// and the EIG bonus `[H, N]`.
     fn imagine_from(&mut self, wm: &WorldModelStep) -> Result<(Trajectory, Tensor)> {
         let dev = self.wm.device().clone();
         let onehot = match &wm.task_of {
@@ -168,22 +153,20 @@ impl Agent {
             &mut self.noise,
         )?;
         let n = wm.start.h.dim(0)?;
-        let feat = imag.feat()?; // [N, H+1, F]
-        let next = feat.narrow(1, 1, h)?.reshape((n * h, feat.dim(2)?))?;
-        let reward = self.wm.reward(&next)?.reshape((n, h))?;
-        let cont = self.wm.continue_prob(&next)?.reshape((n, h))?;
+        let feat = imag.feat()?; // [H+1, N, F]
+        let next = feat.narrow(0, 1, h)?.reshape((h * n, feat.dim(2)?))?;
+        let reward = self.wm.reward(&next)?.reshape((h, n))?;
+        let cont = self.wm.continue_prob(&next)?.reshape((h, n))?;
         let bonus = eig(
             &imag.members.detach(),
             self.cfg.intrinsic_eig,
             &mut self.noise,
-        )?; // [N, H]
-        let rewards = (reward + (bonus.detach() * self.cfg.intrinsic)?)?
-            .t()?
-            .contiguous()?;
+        )?; // [H, N]
+        let rewards = (reward + (bonus.detach() * self.cfg.intrinsic)?)?;
         let traj = Trajectory {
-            feats: feat.transpose(0, 1)?.contiguous()?,
+            feats: feat,
             rewards,
-            continues: cont.t()?.contiguous()?,
+            continues: cont,
             entropies: Tensor::stack(&entropies, 0)?,
             tasks: onehot,
         };

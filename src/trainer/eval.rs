@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use girl_traits::{ensure_finite, Episode, Error as TraitsError, Evaluator, Metrics};
 
-use super::rundir::record;
+use super::rundir::store;
 use super::Trainer;
 use crate::episode::{run_episode, EpisodeOutcome, PolicyMode};
 use crate::replay::{Replay, ReplayConfig};
@@ -118,17 +118,7 @@ impl Trainer {
             seed,
             self.action_noise.rng(),
             |agent, t| {
-                let f = agent.replay_features(t.obs)?;
-                let row = record(
-                    task,
-                    t.obs,
-                    f.as_deref(),
-                    t.action,
-                    t.reward,
-                    t.first,
-                    t.terminal,
-                );
-                held.push(&row)?;
+                store(agent, &mut held, task, t)?;
                 Ok(PolicyMode::Greedy)
             },
         )?;

@@ -1,13 +1,16 @@
-//! The run directory's files: replay rows from env observations, and `metrics.jsonl`, one JSON
+//! The run directory's files: replay rows from episode steps, and `metrics.jsonl`, one JSON
 //! line per event (appended; cut back to a checkpoint's step on resume).
 
 use std::io::Write;
 use std::path::Path;
 
-use girl_traits::{Metrics, Observation};
+use girl_traits::Metrics;
+
+use crate::agent::Agent;
+use crate::episode::Transition;
 
 use crate::fsio::atomic_write;
-use crate::replay::StepRecord;
+use crate::replay::{Replay, StepRecord};
 use crate::{Error, Result};
 
 /// Appends one `{"kind": kind, "metrics": m}` line to the metrics file at `path`.
@@ -22,27 +25,25 @@ pub(super) fn append_metrics(path: &Path, kind: &str, m: &Metrics) -> Result<()>
     Ok(())
 }
 
-/// The replay row of an env observation, with the grounder's cached features when the
-/// replay stores them.
-pub(super) fn record<'a>(
+/// Stores one step of an episode in `replay` as `task`'s, with the grounder's cached features
+/// of its observation when the replay keeps them ([`Agent::replay_features`]).
+pub(super) fn store(
+    agent: &Agent,
+    replay: &mut Replay,
     task: usize,
-    obs: &'a Observation,
-    features: Option<&'a [f32]>,
-    action: &'a [f32],
-    reward: f64,
-    first: bool,
-    terminal: bool,
-) -> StepRecord<'a> {
-    StepRecord {
-        state: obs.state.as_deref(),
-        pixels: obs.pixels.as_ref().map(|p| p.data.as_slice()),
-        action,
-        reward: reward as f32,
-        is_first: first,
-        is_terminal: terminal,
+    t: &Transition<'_>,
+) -> Result<()> {
+    let features = agent.replay_features(t.obs)?;
+    replay.push(&StepRecord {
+        state: t.obs.state.as_deref(),
+        pixels: t.obs.pixels.as_ref().map(|p| p.data.as_slice()),
+        action: t.action,
+        reward: t.reward as f32,
+        is_first: t.first,
+        is_terminal: t.terminal,
         task: task as u32,
-        features,
-    }
+        features: features.as_deref(),
+    })
 }
 
 /// Drops metric lines logged after `env_step` (they are replayed by the resumed run).

@@ -48,7 +48,7 @@ fn masked_l2_counts_masked_positions_only() {
 
 #[test]
 fn mask_rate_and_padding() {
-    let g = MsaeConfig::cpu_small(3).build(&Device::Cpu).unwrap();
+    let g = MsaeConfig::small(3).build(&Device::Cpu).unwrap();
     let mut valid = vec![1f32; 64 * 16];
     for row in 0..64 {
         for k in 0..5 {
@@ -69,7 +69,7 @@ fn mask_rate_and_padding() {
 #[test]
 fn padding_content_is_ignored() {
     let dev = Device::Cpu;
-    let g = MsaeConfig::cpu_small(2).build(&dev).unwrap();
+    let g = MsaeConfig::small(2).build(&dev).unwrap();
     let mut a = Noise::new(1).randn((2, 16, 2), DType::F32, &dev).unwrap();
     let valid = Tensor::from_vec(
         (0..32)

@@ -36,7 +36,7 @@ pub fn synthetic(
         .to_vec1()
         .unwrap();
     let wmat: Vec<f32> = fixed
-        .randn((ds, cfg.grounding_dim), DType::F32, &dev)
+        .randn((ds, cfg.d_g), DType::F32, &dev)
         .unwrap()
         .flatten_all()
         .unwrap()
@@ -46,7 +46,7 @@ pub fn synthetic(
     let mut actions = vec![0f32; b * t * a_dim];
     let mut rewards = vec![0f32; b * t];
     let mut first = vec![0f32; b * t];
-    let mut grounding = vec![0f32; b * t * cfg.grounding_dim];
+    let mut grounding = vec![0f32; b * t * cfg.d_g];
     for s in 0..b {
         let mut x = vec![0.5f32; ds];
         for i in 0..t {
@@ -64,11 +64,9 @@ pub fn synthetic(
             }
             states[(s * t + i) * ds..(s * t + i + 1) * ds].copy_from_slice(&x);
             rewards[s * t + i] = x[0];
-            for g in 0..cfg.grounding_dim {
-                let v: f32 = (0..ds)
-                    .map(|j| x[j] * wmat[j * cfg.grounding_dim + g])
-                    .sum();
-                grounding[(s * t + i) * cfg.grounding_dim + g] = v.tanh();
+            for g in 0..cfg.d_g {
+                let v: f32 = (0..ds).map(|j| x[j] * wmat[j * cfg.d_g + g]).sum();
+                grounding[(s * t + i) * cfg.d_g + g] = v.tanh();
             }
         }
     }
@@ -98,7 +96,7 @@ pub fn synthetic(
         rewards: Tensor::from_vec(rewards, (b, t), &dev).unwrap(),
         is_first: Tensor::from_vec(first, (b, t), &dev).unwrap(),
         terminal: Tensor::zeros((b, t), DType::F32, &dev).unwrap(),
-        grounding: Tensor::from_vec(grounding, (b, t, cfg.grounding_dim), &dev).unwrap(),
+        grounding: Tensor::from_vec(grounding, (b, t, cfg.d_g), &dev).unwrap(),
         tasks: (cfg.tasks > 0).then(|| (0..b).map(|i| i % cfg.tasks).collect()),
     }
 }
@@ -111,7 +109,7 @@ pub fn tiny(obs: girl_rssm::ObsConfig) -> RssmConfig {
         hidden: 16,
         embed: 16,
         cnn_depth: 2,
-        grounding_dim: 6,
+        d_g: 6,
         ensemble: 3,
         projector_hidden: 8,
         ..RssmConfig::small(obs, 2)
