@@ -68,6 +68,11 @@ pub struct MsaeConfig {
     pub mask_rate: f64,
     /// `d_g`.
     pub d_g: usize,
+    /// In an update, c̃_t comes from the masked window, as eq:msae writes it (`MSAE_ξ(s; m)`):
+    /// one encoder pass gives both c̃_t and the masked reconstruction. `false` runs the encoder
+    /// twice, unmasked for c̃_t and masked for the loss. Acting and DFM read unmasked windows
+    /// either way (as dropout is off at test time).
+    pub masked_grounding: bool,
     /// The pretraining schedule.
     pub pretrain: PretrainConfig,
     /// Seed of the initialisation.
@@ -93,6 +98,7 @@ impl MsaeConfig {
             ff: 256,
             mask_rate: 0.4,
             d_g: 128,
+            masked_grounding: true,
             pretrain: PretrainConfig::default(),
             seed: 0,
         }
@@ -411,6 +417,41 @@ impl MsaeGrounder {
         Ok((u.lt(self.cfg.mask_rate)?.to_dtype(DType::F32)? * valid)?)
     }
 
+    /// eq:msae in one encoder pass: the temporal mask `m` drawn once, c̃ `[N, d_model]` the mean
+    /// of the masked windows' encoder outputs over real positions, and the masked
+    /// reconstruction loss read off the same outputs.
+    pub fn embed_and_loss(
+        &self,
+        window: &Tensor,
+        valid: Option<&Tensor>,
+        noise: &mut Noise,
+    ) -> Result<(Tensor, MsaeLoss)> {
+        let valid = self.check(window, valid)?;
+        let mask = self.draw_mask(&valid, noise)?;
+        let h = self.encode(window, &valid, Some(&mask))?;
+        let v = valid.unsqueeze(2)?;
+        let c = h.broadcast_mul(&v)?.sum(1)?.broadcast_div(&v.sum(1)?)?;
+        let loss = self.reconstruction(&h, window, &valid, mask)?;
+        Ok((c, loss))
+    }
+
+    /// The masked L2 loss of the reconstruction head on encoder outputs `h` of `window`.
+    fn reconstruction(
+        &self,
+        h: &Tensor,
+        window: &Tensor,
+        valid: &Tensor,
+        mask: Tensor,
+    ) -> Result<MsaeLoss> {
+        let recon = self.head2.fwd_ops(&self.head1.fwd_ops(h)?.gelu_erf()?)?;
+        let target = window
+            .to_dtype(DType::F32)?
+            .broadcast_mul(&valid.unsqueeze(2)?)?;
+        let loss = masked_l2(&recon, &target, &mask)?;
+        let masked = mask.sum_all()?.to_scalar::<f32>()? as usize;
+        Ok(MsaeLoss { loss, mask, masked })
+    }
+
     /// The masked-reconstruction loss for a batch of windows (eq:msae's training objective).
     pub fn loss(
         &self,
@@ -433,13 +474,7 @@ impl MsaeGrounder {
         let valid = self.check(window, Some(valid))?;
         let mask = (mask.to_dtype(DType::F32)? * &valid)?;
         let h = self.encode(window, &valid, Some(&mask))?;
-        let recon = self.head2.fwd_ops(&self.head1.fwd_ops(&h)?.gelu_erf()?)?;
-        let target = window
-            .to_dtype(DType::F32)?
-            .broadcast_mul(&valid.unsqueeze(2)?)?;
-        let loss = masked_l2(&recon, &target, &mask)?;
-        let masked = mask.sum_all()?.to_scalar::<f32>()? as usize;
-        Ok(MsaeLoss { loss, mask, masked })
+        self.reconstruction(&h, window, &valid, mask)
     }
 
     /// The encoder and reconstruction-head variables (what pretraining trains).
@@ -554,6 +589,23 @@ impl GrounderTraining for MsaeGrounder {
             girl_traits::Error::invalid("ObsBatch.window", "the MSAE grounder needs state windows")
         })?;
         Ok(Some(self.loss(w, obs.window_mask.as_ref(), noise)?.loss))
+    }
+
+    /// With `masked_grounding`, c_t and the masked loss from one encoder pass
+    /// ([`MsaeGrounder::embed_and_loss`]).
+    fn ground_with_loss(
+        &self,
+        obs: &ObsBatch,
+        noise: &mut Noise,
+    ) -> girl_traits::Result<Option<(Tensor, Tensor)>> {
+        if !self.cfg.masked_grounding {
+            return Ok(None);
+        }
+        let w = obs.window.as_ref().ok_or_else(|| {
+            girl_traits::Error::invalid("ObsBatch.window", "the MSAE grounder needs state windows")
+        })?;
+        let (c, l) = self.embed_and_loss(w, obs.window_mask.as_ref(), noise)?;
+        Ok(Some((self.proj.forward(&c)?, l.loss)))
     }
 
     fn pretrain_on_episodes(

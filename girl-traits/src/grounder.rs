@@ -135,6 +135,17 @@ pub trait GrounderTraining {
     fn aux_loss(&self, _obs: &ObsBatch, _noise: &mut crate::Noise) -> Result<Option<Tensor>> {
         Ok(None)
     }
+    /// c_t ([`Grounder::ground`]'s output) and [`GrounderTraining::aux_loss`] from one shared
+    /// forward pass, for an update, by a grounder whose loss and c_t share it (the MSAE, whose
+    /// eq:msae reads c̃_t off the masked window its reconstruction loss is computed on).
+    /// `None`, the default: the agent calls the two separately.
+    fn ground_with_loss(
+        &self,
+        _obs: &ObsBatch,
+        _noise: &mut crate::Noise,
+    ) -> Result<Option<(Tensor, Tensor)>> {
+        Ok(None)
+    }
     /// The grounder's own pretraining, run once by the trainer before the first update on the
     /// states of the prefill's episodes (`episodes[e][t]` is the state vector at step t of
     /// episode e, normalised as the agent feeds them): the MSAE's masked-reconstruction

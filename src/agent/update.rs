@@ -62,14 +62,22 @@ impl Agent {
         let batch = &*batch;
         let obs = observations(batch, &self.layout, &dev)?;
         let input = grounder_batch(self.grounder.as_ref(), batch, &obs, &self.layout, &dev)?;
-        let c =
-            self.grounder
-                .ground(&input)?
-                .reshape((batch.batch, batch.seq, self.grounder.dim()))?;
-        let aux = match self.grounder.training() {
-            Some(t) => t.aux_loss(&input, &mut self.noise)?,
+        let shared = match self.grounder.training() {
+            Some(t) => t.ground_with_loss(&input, &mut self.noise)?,
             None => None,
         };
+        let (c, aux) = match shared {
+            Some((c, loss)) => (c, Some(loss)),
+            None => {
+                let c = self.grounder.ground(&input)?;
+                let aux = match self.grounder.training() {
+                    Some(t) => t.aux_loss(&input, &mut self.noise)?,
+                    None => None,
+                };
+                (c, aux)
+            }
+        };
+        let c = c.reshape((batch.batch, batch.seq, self.grounder.dim()))?;
         let seq = sequence_batch(batch, &self.layout, obs, c, self.multitask(), &dev)?;
         let loss = self.wm.loss(&seq, &self.trust, env_step, &mut self.noise)?;
         let lm = loss.metrics(self.wm.config().loss.consistency)?;

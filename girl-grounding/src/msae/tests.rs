@@ -103,3 +103,58 @@ fn padding_content_is_ignored() {
         assert!((x - y).abs() < 1e-5, "{x} vs {y}");
     }
 }
+
+/// The shared pass gives the loss of the two-pass path for the same mask, and c̃ from the masked
+/// windows; with `masked_grounding` off the grounder runs the two passes.
+#[test]
+fn one_pass_gives_the_masked_loss_and_a_masked_embedding() {
+    let dev = Device::Cpu;
+    let g = MsaeConfig::small(3).build(&dev).unwrap();
+    let w = Noise::new(4).randn((6, 16, 3), DType::F32, &dev).unwrap();
+    let (c, shared) = g.embed_and_loss(&w, None, &mut Noise::new(9)).unwrap();
+    let two = g.loss(&w, None, &mut Noise::new(9)).unwrap();
+    let value = |t: &Tensor| t.to_scalar::<f32>().unwrap();
+    assert_eq!(value(&shared.loss), value(&two.loss));
+    assert_eq!(shared.masked, two.masked);
+    assert!(shared.masked > 0);
+    let unmasked = g.embed(&w, None).unwrap();
+    assert_eq!(c.dims(), unmasked.dims());
+    let gap = (&c - &unmasked)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(
+        gap > 1e-4,
+        "the masked embedding equals the unmasked one ({gap})"
+    );
+
+    let obs = ObsBatch {
+        window: Some(w.clone()),
+        ..ObsBatch::default()
+    };
+    let (c_t, loss) = g
+        .ground_with_loss(&obs, &mut Noise::new(9))
+        .unwrap()
+        .unwrap();
+    assert_eq!(c_t.dims(), [6, g.dim()]);
+    assert_eq!(value(&loss), value(&two.loss));
+    // gradients of c_t reach the encoder and the projection
+    let grads = c_t.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+    for (name, v) in g.named_vars() {
+        if name.starts_with("msae.embed") || name.starts_with("msae.out") {
+            assert!(grads.get(v.as_tensor()).is_some(), "no gradient for {name}");
+        }
+    }
+
+    let mut cfg = MsaeConfig::small(3);
+    cfg.masked_grounding = false;
+    let two_pass = cfg.build(&dev).unwrap();
+    assert!(two_pass
+        .ground_with_loss(&obs, &mut Noise::new(9))
+        .unwrap()
+        .is_none());
+}
