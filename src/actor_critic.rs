@@ -183,9 +183,8 @@ fn named_vars(varmap: &VarMap, prefix: &str) -> Result<Vec<(String, Var)>> {
 }
 
 impl ActorCritic {
-    /// A fresh actor–critic over features of size `feat_dim` and actions of size `action_dim`.
-    /// Initialisation draws from candle's unseeded RNG, then `seed` re-draws every weight from
-    /// [`Noise`] so that seeded runs are reproducible.
+    /// A fresh actor–critic over features of size `feat_dim` and actions of size `action_dim`,
+    /// every weight drawn from [`Noise`] seeded by `seed`.
     pub fn new(
         cfg: ActorCriticConfig,
         feat_dim: usize,
@@ -434,9 +433,8 @@ fn cumprod0(x: &Tensor) -> Result<Tensor> {
     Ok(Tensor::stack(&rows, 0)?)
 }
 
-/// Re-draws every variable from seeded noise, keeping candle's init scale per tensor kind:
-/// weights uniform in ±1/√fan_in (PyTorch's Linear default), biases zero, FiLM zero,
-/// spectral-norm vectors N(0, 1).
+/// Draws every variable from seeded noise: weights uniform in ±1/√fan_in (PyTorch's Linear
+/// default), biases zero, FiLM zero, spectral-norm vectors N(0, 1).
 fn reseed(varmap: &VarMap, seed: u64) -> Result<()> {
     let mut noise = Noise::new(seed);
     let data = varmap
@@ -451,10 +449,18 @@ fn reseed(varmap: &VarMap, seed: u64) -> Result<()> {
             noise.randn(v.shape(), v.dtype(), v.device())?
         } else if name.contains("film") || name.ends_with("bias") {
             v.as_tensor().zeros_like()?
+        } else if let &[inp, out] = v.dims() {
+            // weights are stored [in, out]: drawn in PyTorch's [out, in] order and transposed,
+            // so that a seed gives the values it gave the [out, in] layout
+            let bound = 1.0 / (inp as f64).sqrt();
+            let w = ((noise.rand((out, inp), v.dtype(), v.device())? * (2.0 * bound))? - bound)?;
+            w.t()?.contiguous()?
         } else {
-            let fan_in = v.dims().last().copied().unwrap_or(1) as f64;
-            let bound = 1.0 / fan_in.sqrt();
-            ((noise.rand(v.shape(), v.dtype(), v.device())? * (2.0 * bound))? - bound)?
+            return Err(TraitsError::invalid(
+                "actor_critic init",
+                format!("{name} has shape {:?}", v.dims()),
+            )
+            .into());
         };
         v.set(&t)?;
     }

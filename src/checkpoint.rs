@@ -22,18 +22,15 @@ use crate::{Error, Result};
 /// The metadata key of the tensor file's format version.
 const FORMAT_KEY: &str = "girl.format";
 
-/// The format this build writes. Format 2 stores the grounders' linear layers as girl-nn's
-/// `Linear`, `W` `[in, out]`; format 1 (files without the key) stored them `[out, in]`.
+/// The format this build writes. Format 2 stores every linear layer (world model, grounders,
+/// actor–critic) as girl-nn's `Linear`, `W` `[in, out]`; format 1 (files without the key)
+/// stored the grounders' and the actor–critic's `[out, in]`.
 pub const FORMAT: u32 = 2;
 
-/// Refuses a file this build would misread: a format from a newer build, or a format-1 file
-/// holding grounder matrices (square ones could not be told from their transposes).
-fn check_format(path: &Path, format: u32, tensors: &HashMap<String, Tensor>) -> Result<()> {
-    let old_layout = format < 2
-        && tensors
-            .iter()
-            .any(|(k, t)| k.contains("grounder.") && t.rank() == 2);
-    if format > FORMAT || old_layout {
+/// Refuses a file this build would misread: any other format (a square matrix of format 1
+/// could not be told from its transpose).
+fn check_format(path: &Path, format: u32) -> Result<()> {
+    if format != FORMAT {
         return Err(Error::CheckpointFormat {
             path: path.to_path_buf(),
             found: format,
@@ -156,7 +153,7 @@ impl CheckpointStore {
             .ok()
             .and_then(|(_, m)| m.metadata().as_ref()?.get(FORMAT_KEY)?.parse::<u32>().ok())
             .unwrap_or(1);
-        check_format(&tpath, format, &tensors)?;
+        check_format(&tpath, format)?;
         let spath = dir.join("state.json");
         let state = serde_json::from_slice(&read(&spath)?)
             .map_err(|e| Error::corrupt(&spath, e.to_string()))?;
@@ -214,7 +211,7 @@ mod tests {
     }
 
     #[test]
-    fn refuses_format_one_grounder_matrices_and_newer_formats() {
+    fn refuses_other_formats() {
         let run = tmp("fmt");
         let store = CheckpointStore::new(&run, 2);
         let m = Tensor::zeros((3, 3), candle_core::DType::F32, &Device::Cpu).unwrap();
@@ -232,12 +229,8 @@ mod tests {
                 && err.to_string().contains("ckpt-000000000005"),
             "{err}"
         );
-        // a format-1 file without grounder matrices (a NoGround run) still loads
-        let v = Tensor::zeros(3, candle_core::DType::F32, &Device::Cpu).unwrap();
-        let old = safetensors::tensor::serialize([("grounder.0", &v), ("wm.w", &m)], None).unwrap();
-        std::fs::write(&f, old).unwrap();
-        assert!(store.latest::<u64>(&Device::Cpu).unwrap().is_some());
         // a newer format
+        let v = Tensor::zeros(3, candle_core::DType::F32, &Device::Cpu).unwrap();
         let meta = HashMap::from([(FORMAT_KEY.to_string(), "99".to_string())]);
         let new = safetensors::tensor::serialize([("w", &v)], Some(meta)).unwrap();
         std::fs::write(&f, new).unwrap();

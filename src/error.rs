@@ -31,8 +31,8 @@ pub enum Error {
     /// A checkpoint written in a format this build does not read.
     #[error(
         "{path} is checkpoint format {found}; this build reads format {supported} (format 1 \
-         stored the grounders' linear layers as [out, in]: resume such a run with the build that \
-         wrote it, or start it again)"
+         stored the grounders' and the actor-critic's linear layers as [out, in]: resume such a \
+         run with the build that wrote it, or start it again)"
     )]
     CheckpointFormat {
         /// The tensor file.

@@ -66,6 +66,60 @@ fn resume_continues_exactly() {
     let _ = std::fs::remove_dir_all(&b);
 }
 
+/// The fused CPU ops and their candle-op references give the same training to float
+/// tolerance: a seeded GIRL run (MSAE grounding, K = 5 priors, trust region, actor–critic) of
+/// 20 updates on each path (`girl_nn::runtime::set_fused_ops`), every weight compared.
+#[test]
+fn fused_and_reference_paths_train_alike() {
+    let run = |fused: bool| {
+        std::thread::spawn(move || {
+            girl::nn::runtime::set_fused_ops(fused);
+            let dir = tmp(&format!("paths-{fused}"));
+            let mut cfg = tiny("native/reacher", Preset::Girl, 340);
+            cfg.env_steps_per_update = 2;
+            let mut t = Trainer::open(&dir, cfg).unwrap().quiet();
+            t.run().unwrap();
+            let w = t.weights().unwrap();
+            let _ = std::fs::remove_dir_all(&dir);
+            w
+        })
+        .join()
+        .unwrap()
+    };
+    let (fused, reference) = (run(true), run(false));
+    assert_eq!(fused.len(), reference.len());
+    let mut worst = (0.0f64, String::new());
+    for ((kf, f), (kr, r)) in fused.iter().zip(&reference) {
+        assert_eq!(kf, kr);
+        let scale = r
+            .iter()
+            .fold(0f64, |m, x| m.max(f64::from(x.abs())))
+            .max(1e-3);
+        let err = f
+            .iter()
+            .zip(r)
+            .fold(0f64, |m, (a, b)| m.max(f64::from((a - b).abs())))
+            / scale;
+        if err > worst.0 {
+            worst = (err, kf.clone());
+        }
+    }
+    eprintln!(
+        "fused vs reference: largest relative difference {:.2e} ({})",
+        worst.0, worst.1
+    );
+    assert!(
+        worst.0 < PATHS_TOLERANCE,
+        "{} differs by {:.2e}",
+        worst.1,
+        worst.0
+    );
+}
+
+/// Largest difference between a weight tensor of the two paths after 20 updates, relative to
+/// the tensor's largest magnitude (measured in docs/benchmarks.md, "Kernel variants").
+const PATHS_TOLERANCE: f64 = 1e-3;
+
 #[test]
 fn msae_pretrains_on_the_prefill_before_the_first_update() {
     let dir = tmp("pretrain");

@@ -514,7 +514,7 @@ pub fn conv2d_nhwc_act(
             x.dim(3)?
         )
     }
-    if !x.device().is_cpu() {
+    if !crate::runtime::fused_on(x.device()) {
         let y = x.permute((0, 3, 1, 2))?.conv2d(w, pad, stride, 1, 1)?;
         let y = y
             .broadcast_add(&b.reshape((1, co, 1, 1))?)?
@@ -567,7 +567,7 @@ pub fn conv_transpose2d_nhwc_act(
     if h == 0 || wd == 0 || (h - 1) * stride + k < 2 * pad || (wd - 1) * stride + k < 2 * pad {
         candle_core::bail!("conv_transpose2d_nhwc: padding {pad} too large for {h}×{wd}")
     }
-    if !x.device().is_cpu() {
+    if !crate::runtime::fused_on(x.device()) {
         let y = x
             .permute((0, 3, 1, 2))?
             .conv_transpose2d(w, pad, 0, stride, 1)?;

@@ -366,7 +366,8 @@ impl CustomOp2 for BiasAct {
 /// `act(x + b)` with `b` broadcast over the last dimension: [`BiasAct`] on CPU, candle's ops
 /// elsewhere.
 pub fn bias_act(x: &Tensor, b: &Tensor, act: DenseAct) -> candle_core::Result<Tensor> {
-    if x.device().is_cpu() && x.dtype() == candle_core::DType::F32 && b.rank() == 1 {
+    if crate::runtime::fused_on(x.device()) && x.dtype() == candle_core::DType::F32 && b.rank() == 1
+    {
         return x.contiguous()?.apply_op2(&b.contiguous()?, BiasAct { act });
     }
     dense_act(&x.broadcast_add(b)?, act)
@@ -389,7 +390,8 @@ pub fn dense(
     b: Option<&Tensor>,
     act: DenseAct,
 ) -> candle_core::Result<Tensor> {
-    if x.device().is_cpu() && x.rank() == 2 && x.dtype() == candle_core::DType::F32 {
+    if crate::runtime::fused_on(x.device()) && x.rank() == 2 && x.dtype() == candle_core::DType::F32
+    {
         let x = x.contiguous()?;
         let w = w.contiguous()?;
         let op = Dense { act };

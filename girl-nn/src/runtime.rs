@@ -12,6 +12,36 @@
 //!
 //! Programs call [`configure`] at the top of `main` (the `girl` CLI, the examples and the
 //! benches do); a library never does on its own.
+//!
+//! [`set_fused_ops`] switches the calling thread between the fused CPU ops (the default) and
+//! the candle-op reference paths that every fused op is checked against, so that a whole
+//! update can be run both ways and compared (the reference path is what runs on other
+//! devices).
+
+use std::cell::Cell;
+
+thread_local! {
+    static FUSED: Cell<bool> = const { Cell::new(true) };
+}
+
+/// Whether the calling thread runs the fused CPU ops (`true` unless [`set_fused_ops`] turned
+/// them off).
+pub fn fused_ops() -> bool {
+    FUSED.with(Cell::get)
+}
+
+/// Turns the fused CPU ops on or off for the calling thread; returns the previous setting.
+/// Off, every op that has a fused CPU form (girl-nn's dense, bias + activation and NHWC
+/// convolutions, girl-rssm's roll, prior heads and member KL) runs its candle-op reference.
+pub fn set_fused_ops(on: bool) -> bool {
+    FUSED.with(|f| f.replace(on))
+}
+
+/// Whether a fused op runs for a tensor on `device`: a CPU device, with fused ops on for this
+/// thread.
+pub fn fused_on(device: &candle_core::Device) -> bool {
+    device.is_cpu() && fused_ops()
+}
 
 /// What [`configure`] applied.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

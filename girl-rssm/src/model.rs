@@ -406,7 +406,7 @@ impl Rssm {
         bt: (usize, usize),
         noise: &mut Noise,
     ) -> Result<Posterior> {
-        let path = if self.device.is_cpu() {
+        let path = if girl_nn::runtime::fused_on(&self.device) {
             RollPath::Fused
         } else {
             RollPath::Ops

@@ -25,7 +25,7 @@ pub struct EnsemblePrior {
 impl EnsemblePrior {
     /// Every member at `h` `[N, deter]` and `c'` `[N, cond_dim]`: a Gaussian `[K, N, stoch]`.
     pub fn members_at(&self, h: &Tensor, c: &Tensor) -> Result<DiagGaussian> {
-        self.members_with(h, c, h.device().is_cpu())
+        self.members_with(h, c, girl_nn::runtime::fused_on(h.device()))
     }
 
     /// [`EnsemblePrior::members_at`] with the members' second layers as one fused op

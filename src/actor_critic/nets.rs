@@ -1,82 +1,103 @@
 //! The actor's and critic's networks: two-layer ELU MLPs with optional FiLM task conditioning
-//! and a spectrally normalised final layer.
+//! and a spectrally normalised final layer, on girl-nn's [`Linear`] (`W` `[in, out]`): each
+//! hidden layer is one fused dense + ELU op on the CPU ([`girl_nn::dense`]), candle's ops
+//! elsewhere or with [`girl_nn::runtime::set_fused_ops`] off.
 
 use candle_core::{DType, Device, Tensor, Var, D};
 use candle_nn::{Init, VarBuilder, VarMap};
+use girl_nn::{DenseAct, Linear};
 use girl_traits::Error as TraitsError;
 
 use crate::Result;
 
+/// A variable `prefix.name` of shape `dims` in `varmap` (zeros until `reseed` draws it).
+fn var(varmap: &VarMap, prefix: &str, name: &str, dims: &[usize], init: Init) -> Result<Var> {
+    let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu).pp(prefix);
+    let _ = vb.get_with_hints(dims, name, init)?;
+    varmap
+        .data()
+        .lock()
+        .map_err(|_| TraitsError::invalid("varmap", "poisoned lock"))?
+        .get(&format!("{prefix}.{name}"))
+        .cloned()
+        .ok_or_else(|| TraitsError::invalid("varmap", format!("{prefix}.{name} missing")).into())
+}
+
+/// A layer `prefix.{weight [in, out], bias [out]}` of variables in `varmap`.
+fn linear(varmap: &VarMap, prefix: &str, inp: usize, out: usize) -> Result<Linear> {
+    let w = var(varmap, prefix, "weight", &[inp, out], Init::Const(0.0))?;
+    let b = var(varmap, prefix, "bias", &[out], Init::Const(0.0))?;
+    Ok(Linear::new(
+        w.as_tensor().clone(),
+        Some(b.as_tensor().clone()),
+    )?)
+}
+
 /// A final linear layer with spectral normalisation: `W / σ(W)`, σ estimated by one power
 /// iteration per training forward pass with a persistent vector `u` (Miyato et al. 2018).
 pub(super) struct SpectralLinear {
+    /// `[in, out]`.
     weight: Tensor,
     bias: Tensor,
+    /// `[out]`.
     u: Var,
 }
 
 impl SpectralLinear {
-    fn new(
-        vb: &VarBuilder<'_>,
-        varmap: &VarMap,
-        prefix: &str,
-        inp: usize,
-        out: usize,
-    ) -> Result<Self> {
-        let lin = candle_nn::linear(inp, out, vb.pp(prefix))?;
-        let weight = lin.weight().clone();
+    fn new(varmap: &VarMap, prefix: &str, inp: usize, out: usize) -> Result<Self> {
+        let lin = linear(varmap, prefix, inp, out)?;
         let bias = lin
-            .bias()
-            .cloned()
+            .b
             .ok_or_else(|| TraitsError::invalid("linear", "no bias"))?;
-        let _ = vb.pp(prefix).get_with_hints(
-            out,
+        let u = var(
+            varmap,
+            prefix,
             "sn_u",
+            &[out],
             Init::Randn {
                 mean: 0.0,
                 stdev: 1.0,
             },
         )?;
-        let u = varmap
-            .data()
-            .lock()
-            .map_err(|_| TraitsError::invalid("varmap", "poisoned lock"))?
-            .get(&format!("{prefix}.sn_u"))
-            .cloned()
-            .ok_or_else(|| TraitsError::invalid("varmap", format!("{prefix}.sn_u missing")))?;
-        Ok(Self { weight, bias, u })
+        Ok(Self {
+            weight: lin.w,
+            bias,
+            u,
+        })
     }
 
     /// σ(W) by one power iteration; updates `u` when `train`.
     fn sigma(&self, train: bool) -> Result<Tensor> {
-        let w = self.weight.detach();
+        // the stored matrix is Wᵀ ([in, out]); the iteration is written for W [out, in]
+        let wt = self.weight.detach();
         let normalise = |x: Tensor| -> Result<Tensor> {
             Ok(x.broadcast_div(&(x.sqr()?.sum_all()?.sqrt()? + 1e-12)?)?)
         };
         let u = self.u.as_tensor().unsqueeze(1)?; // [out, 1]
-        let v = normalise(w.t()?.matmul(&u)?)?; // [in, 1]
-        let u_new = normalise(w.matmul(&v)?)?;
+        let v = normalise(wt.matmul(&u)?)?; // Wᵀu, [in, 1]
+        let u_new = normalise(wt.t()?.matmul(&v)?)?; // W v, [out, 1]
         if train {
             self.u.set(&u_new.squeeze(1)?)?;
         }
         // σ = uᵀ W v, differentiable in W
         Ok(u_new
             .t()?
-            .matmul(&self.weight.matmul(&v)?)?
+            .matmul(&self.weight.t()?.matmul(&v)?)?
             .squeeze(0)?
             .squeeze(0)?)
     }
 
+    /// `x` `[N, in]` → `x·(W / σ)ᵀ + b` `[N, out]`.
     fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let w = self.weight.broadcast_div(&self.sigma(train)?)?;
-        Ok(x.broadcast_matmul(&w.t()?)?.broadcast_add(&self.bias)?)
+        Ok(Linear::new(w, Some(self.bias.clone()))?.fwd(x)?)
     }
 }
 
 /// A two-layer ELU MLP with optional FiLM conditioning and a spectrally normalised head.
 pub(super) struct Mlp {
-    layers: Vec<candle_nn::Linear>,
-    film: Vec<candle_nn::Linear>,
+    layers: Vec<Linear>,
+    film: Vec<Linear>,
     head: SpectralLinear,
 }
 
@@ -89,45 +110,54 @@ impl Mlp {
         out: usize,
         tasks: usize,
     ) -> Result<Self> {
-        let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu);
-        let vb = vb.pp(prefix);
         let layers = vec![
-            candle_nn::linear(inp, hidden, vb.pp("l0"))?,
-            candle_nn::linear(hidden, hidden, vb.pp("l1"))?,
+            linear(varmap, &format!("{prefix}.l0"), inp, hidden)?,
+            linear(varmap, &format!("{prefix}.l1"), hidden, hidden)?,
         ];
+        // FiLM: γ, β from the task one-hot, zero (identity modulation) at the start
         let film = if tasks > 1 {
-            // FiLM: γ, β from the task one-hot, initialised at zero (identity modulation)
             (0..2)
-                .map(|i| {
-                    let p = vb.pp(format!("film{i}"));
-                    let w = p.get_with_hints((2 * hidden, tasks), "weight", Init::Const(0.0))?;
-                    let b = p.get_with_hints(2 * hidden, "bias", Init::Const(0.0))?;
-                    Ok(candle_nn::Linear::new(w, Some(b)))
-                })
+                .map(|i| linear(varmap, &format!("{prefix}.film{i}"), tasks, 2 * hidden))
                 .collect::<Result<Vec<_>>>()?
         } else {
             Vec::new()
         };
-        let root = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu);
-        let head = SpectralLinear::new(&root, varmap, &format!("{prefix}.head"), hidden, out)?;
+        let head = SpectralLinear::new(varmap, &format!("{prefix}.head"), hidden, out)?;
         Ok(Self { layers, film, head })
     }
 
+    /// The network on `x` `[..., F]` (and task one-hots `[..., tasks]`) → `[..., out]`.
     pub(super) fn forward(&self, x: &Tensor, task: Option<&Tensor>, train: bool) -> Result<Tensor> {
-        use candle_core::Module;
-        let mut h = x.clone();
-        for (i, l) in self.layers.iter().enumerate() {
-            h = l.forward(&h)?;
-            if let (Some(f), Some(task)) = (self.film.get(i), task) {
-                let gb = f.forward(task)?;
-                let n = gb.dim(D::Minus1)? / 2;
-                let gamma = (gb.narrow(D::Minus1, 0, n)? + 1.0)?;
-                h = h
-                    .broadcast_mul(&gamma)?
-                    .broadcast_add(&gb.narrow(D::Minus1, n, n)?)?;
+        let dims = x.dims().to_vec();
+        let f = dims.last().copied().unwrap_or(0);
+        let rows = x.elem_count() / f.max(1);
+        let mut h = x.reshape((rows, f))?;
+        let task = match (task, self.film.is_empty()) {
+            (Some(t), false) => {
+                let n = t.dim(D::Minus1)?;
+                Some(t.reshape((t.elem_count() / n.max(1), n))?)
             }
-            h = h.elu(1.0)?;
+            _ => None,
+        };
+        for (i, l) in self.layers.iter().enumerate() {
+            h = match (self.film.get(i), &task) {
+                (Some(film), Some(task)) => {
+                    let y = l.fwd(&h)?;
+                    let gb = film.fwd(task)?;
+                    let n = gb.dim(D::Minus1)? / 2;
+                    let gamma = (gb.narrow(D::Minus1, 0, n)? + 1.0)?;
+                    y.broadcast_mul(&gamma)?
+                        .broadcast_add(&gb.narrow(D::Minus1, n, n)?)?
+                        .elu(1.0)?
+                }
+                _ => l.fwd_act(&h, DenseAct::Elu)?,
+            };
         }
-        self.head.forward(&h, train)
+        let y = self.head.forward(&h, train)?;
+        let mut out = dims;
+        if let Some(last) = out.last_mut() {
+            *last = y.dim(1)?;
+        }
+        Ok(y.reshape(out)?)
     }
 }

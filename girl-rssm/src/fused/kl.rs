@@ -118,7 +118,11 @@ pub(crate) fn member_kl(
     members: &girl_traits::DiagGaussian,
 ) -> crate::Result<Tensor> {
     let (qm, pm) = (q.mean(), members.mean());
-    if qm.device().is_cpu() && qm.rank() == 2 && pm.rank() == 3 && pm.dims()[1..] == *qm.dims() {
+    if girl_nn::runtime::fused_on(qm.device())
+        && qm.rank() == 2
+        && pm.rank() == 3
+        && pm.dims()[1..] == *qm.dims()
+    {
         let (n, d) = qm.dims2()?;
         let k = pm.dim(0)?;
         let qp = Tensor::cat(&[qm, q.std()], 1)?;
