@@ -48,6 +48,18 @@ impl Default for PretrainConfig {
     }
 }
 
+/// A linear layer on `x` `[..., in]` as one fused dense op over its rows (girl-nn's
+/// [`Linear::fwd`]), reshaped back to `[..., out]`.
+fn dense_rows(l: &Linear, x: &Tensor) -> Result<Tensor> {
+    let mut dims = x.dims().to_vec();
+    let inp = l.input();
+    let y = l.fwd(&x.reshape((x.elem_count() / inp.max(1), inp))?)?;
+    if let Some(last) = dims.last_mut() {
+        *last = l.output();
+    }
+    Ok(y.reshape(dims)?)
+}
+
 /// How to build an [`MsaeGrounder`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -374,7 +386,7 @@ impl MsaeGrounder {
         let x = window
             .to_dtype(DType::F32)?
             .broadcast_mul(&valid.unsqueeze(2)?)?;
-        let mut x = self.embed.fwd_ops(&x)?;
+        let mut x = dense_rows(&self.embed, &x)?;
         if let Some(m) = mask {
             let m = m.unsqueeze(2)?;
             let keep = (1.0 - &m)?;
@@ -386,9 +398,7 @@ impl MsaeGrounder {
         let bias = ((valid - 1.0)? * 1e9)?.reshape((n, 1, 1, w))?;
         for b in &self.blocks {
             let h = b.ln1.forward(&x)?;
-            let qkv = b
-                .qkv
-                .fwd_ops(&h)?
+            let qkv = dense_rows(&b.qkv, &h)?
                 .reshape((n, w, 3, heads, dh))?
                 .permute((2, 0, 3, 1, 4))?;
             let q = (qkv.get(0)?.contiguous()? * (dh as f64).powf(-0.5))?;
@@ -396,9 +406,9 @@ impl MsaeGrounder {
             let v = qkv.get(2)?.contiguous()?;
             let att = softmax_last(&q.matmul(&k.t()?)?.broadcast_add(&bias)?)?;
             let a = att.matmul(&v)?.transpose(1, 2)?.reshape((n, w, d))?;
-            x = (x + b.out.fwd_ops(&a)?)?;
+            x = (x + dense_rows(&b.out, &a)?)?;
             let h = b.ln2.forward(&x)?;
-            x = (&x + b.ff2.fwd_ops(&b.ff1.fwd_ops(&h)?.gelu_erf()?)?)?;
+            x = (&x + dense_rows(&b.ff2, &dense_rows(&b.ff1, &h)?.gelu_erf()?)?)?;
         }
         self.ln_f.forward(&x)
     }
@@ -443,7 +453,7 @@ impl MsaeGrounder {
         valid: &Tensor,
         mask: Tensor,
     ) -> Result<MsaeLoss> {
-        let recon = self.head2.fwd_ops(&self.head1.fwd_ops(h)?.gelu_erf()?)?;
+        let recon = dense_rows(&self.head2, &dense_rows(&self.head1, h)?.gelu_erf()?)?;
         let target = window
             .to_dtype(DType::F32)?
             .broadcast_mul(&valid.unsqueeze(2)?)?;
