@@ -145,7 +145,7 @@ impl Dense {
         with_bias: bool,
         res: &Tensor,
         grad: &Tensor,
-    ) -> candle_core::Result<(Option<Tensor>, Tensor, Option<Tensor>)> {
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (n, k) = x.dims2()?;
         let m = w.dim(1)?;
         let act = self.act;
@@ -173,10 +173,13 @@ impl Dense {
         };
         let dev = x.device();
         // dx = dv·Wᵀ and dW = xᵀ·dv are independent: side by side on two threads, each
-        // product on one, rather than one after the other on both
+        // product on one, rather than one after the other on both. Each is computed only for
+        // an input that is tracked: a detached weight (imagination through a detached world
+        // model) gets no dW.
         let mut dx = x.track_op().then(|| vec![0.0f32; n * k]);
-        let mut dw = vec![0.0f32; k * m];
-        let side_by_side = dx.is_some() && candle_core::utils::get_num_threads() > 1;
+        let mut dw = w.track_op().then(|| vec![0.0f32; k * m]);
+        let side_by_side =
+            dx.is_some() && dw.is_some() && candle_core::utils::get_num_threads() > 1;
         let threads = if side_by_side {
             Threads::Caller
         } else {
@@ -190,22 +193,23 @@ impl Dense {
             let (xt, dv) = (Mat::dense(xs, n, k).t(), Mat::dense(dv, n, m));
             gemm(dw, xt, dv, Mode::Set, threads)
         };
-        match dx.as_mut() {
-            Some(dx) if side_by_side => {
-                let (a, b) = rayon::join(|| grad_x(dx), || grad_w(&mut dw));
+        match (dx.as_mut(), dw.as_mut()) {
+            (Some(dx), Some(dw)) if side_by_side => {
+                let (a, b) = rayon::join(|| grad_x(dx), || grad_w(dw));
                 a?;
                 b?;
             }
-            Some(dx) => {
-                grad_x(dx)?;
-                grad_w(&mut dw)?;
+            (dx, dw) => {
+                if let Some(dx) = dx {
+                    grad_x(dx)?;
+                }
+                if let Some(dw) = dw {
+                    grad_w(dw)?;
+                }
             }
-            None => grad_w(&mut dw)?,
         }
-        let dx = match dx {
-            Some(dx) => Some(Tensor::from_vec(dx, (n, k), dev)?),
-            None => None,
-        };
+        let dx = dx.map(|dx| Tensor::from_vec(dx, (n, k), dev)).transpose()?;
+        let dw = dw.map(|dw| Tensor::from_vec(dw, (k, m), dev)).transpose()?;
         let db = if with_bias {
             let db = col_sums_of_blocks(dv.par_chunks(block_rows(m) * m.max(1)), m);
             Some(Tensor::from_vec(db, m, dev)?)
@@ -213,7 +217,7 @@ impl Dense {
             None
         };
         drop((g_d, y_d, x_d, w_d));
-        Ok((dx, Tensor::from_vec(dw, (k, m), dev)?, db))
+        Ok((dx, dw, db))
     }
 }
 
@@ -243,7 +247,7 @@ impl CustomOp2 for Dense {
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
         let (dx, dw, _) = self.backward(x, w, false, res, grad)?;
-        Ok((dx, Some(dw)))
+        Ok((dx, dw))
     }
 }
 
@@ -272,12 +276,12 @@ impl CustomOp3 for Dense {
         &self,
         x: &Tensor,
         w: &Tensor,
-        _b: &Tensor,
+        b: &Tensor,
         res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (dx, dw, db) = self.backward(x, w, true, res, grad)?;
-        Ok((dx, Some(dw), db))
+        let (dx, dw, db) = self.backward(x, w, b.track_op(), res, grad)?;
+        Ok((dx, dw, db))
     }
 }
 
@@ -528,5 +532,29 @@ mod tests {
         assert!(g.get(&x).is_none());
         let gw = g.get(w.as_tensor()).unwrap().to_vec2::<f32>().unwrap();
         assert_eq!(gw, vec![vec![4.0, 4.0]; 3]);
+    }
+
+    /// A detached weight and bias (a detached model's view) get no gradient, and the input's
+    /// gradient is the one the tracked layer gives.
+    #[test]
+    fn detached_weights_get_no_gradient_and_the_same_input_gradient() {
+        let dev = Device::Cpu;
+        let mut noise = Noise::new(2);
+        let x = Var::from_tensor(&noise.randn((40, 9), DType::F32, &dev).unwrap()).unwrap();
+        let w = Var::from_tensor(&noise.randn((9, 70), DType::F32, &dev).unwrap()).unwrap();
+        let b = Var::from_tensor(&noise.randn(70, DType::F32, &dev).unwrap()).unwrap();
+        let r = noise.randn((40, 70), DType::F32, &dev).unwrap();
+        let loss = |w: &Tensor, b: &Tensor| {
+            let y = dense(x.as_tensor(), w, Some(b), DenseAct::Elu).unwrap();
+            (y * &r).unwrap().sum_all().unwrap().backward().unwrap()
+        };
+        let tracked = loss(w.as_tensor(), b.as_tensor());
+        let detached = loss(&w.as_tensor().detach(), &b.as_tensor().detach());
+        assert!(detached.get(w.as_tensor()).is_none() && detached.get(b.as_tensor()).is_none());
+        let (a, o) = (
+            detached.get(x.as_tensor()).unwrap(),
+            tracked.get(x.as_tensor()).unwrap(),
+        );
+        assert_eq!(max_err(a, o), 0.0);
     }
 }

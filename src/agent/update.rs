@@ -147,7 +147,11 @@ impl Agent {
         let h = self.cfg.horizon;
         let mut entropies = Vec::with_capacity(h);
         let (ac, pnoise) = (&self.ac, &mut self.policy_noise);
-        let imag = self.wm.imagine(
+        // the actor's gradients flow through the dynamics to its actions, never into the
+        // world model's weights (only the actor is stepped): a detached view skips their
+        // weight gradients
+        let model = self.wm.detached()?;
+        let imag = model.imagine(
             &wm.start,
             wm.task_of.as_deref(),
             h,
@@ -163,8 +167,8 @@ impl Agent {
         let n = wm.start.h.dim(0)?;
         let feat = imag.feat()?; // [H+1, N, F]
         let next = feat.narrow(0, 1, h)?.reshape((h * n, feat.dim(2)?))?;
-        let reward = self.wm.reward(&next)?.reshape((h, n))?;
-        let cont = self.wm.continue_prob(&next)?.reshape((h, n))?;
+        let reward = model.reward(&next)?.reshape((h, n))?;
+        let cont = model.continue_prob(&next)?.reshape((h, n))?;
         let bonus = eig(
             &imag.members.detach(),
             self.cfg.intrinsic_eig,

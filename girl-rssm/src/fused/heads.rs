@@ -160,10 +160,11 @@ impl CustomOp3 for PriorHeads {
                 dr[d + j] *= s * (1.0 - s);
             }
         }
-        let (want_h, want_g) = (hidden.track_op(), gate.track_op());
+        // weight gradients only for tracked weights (not in imagination on a detached model)
+        let (want_h, want_g, want_w) = (hidden.track_op(), gate.track_op(), weights.track_op());
         let mut dhidden = vec![0.0f32; if want_h { n * k * hid } else { 0 }];
         let mut dgate = vec![0.0f32; if want_g { n * k * dg } else { 0 }];
-        let mut dw = vec![0.0f32; o[3]];
+        let mut dw = vec![0.0f32; if want_w { o[3] } else { 0 }];
         // the mean columns of draw, for the gate's GEMMs
         let mut dmean = vec![0.0f32; n * d];
         for m in 0..k {
@@ -181,14 +182,16 @@ impl CustomOp3 for PriorHeads {
                 )?;
             }
             // dW2_k = hidden_kᵀ · draw_k, db2_k = Σ draw_k
-            gemm(
-                &mut dw[m * hid * 2 * d..(m + 1) * hid * 2 * d],
-                block(hid_v, n, hid, k, m).t(),
-                Mat::dense(dr, n, 2 * d),
-                Mode::Set,
-                Threads::Pool,
-            )?;
-            girl_nn::cpu::col_sums(&mut dw[o[1] + m * 2 * d..o[1] + (m + 1) * 2 * d], dr);
+            if want_w {
+                gemm(
+                    &mut dw[m * hid * 2 * d..(m + 1) * hid * 2 * d],
+                    block(hid_v, n, hid, k, m).t(),
+                    Mat::dense(dr, n, 2 * d),
+                    Mode::Set,
+                    Threads::Pool,
+                )?;
+                girl_nn::cpu::col_sums(&mut dw[o[1] + m * 2 * d..o[1] + (m + 1) * 2 * d], dr);
+            }
             // the gate: residual_k = gate_k · W_g,k feeds the mean
             for (dst, src) in dmean.chunks_exact_mut(d).zip(dr.chunks_exact(2 * d)) {
                 dst.copy_from_slice(&src[..d]);
@@ -202,13 +205,15 @@ impl CustomOp3 for PriorHeads {
                     Threads::Pool,
                 )?;
             }
-            gemm(
-                &mut dw[o[2] + m * dg * d..o[2] + (m + 1) * dg * d],
-                block(gate_v, n, dg, k, m).t(),
-                Mat::dense(&dmean, n, d),
-                Mode::Set,
-                Threads::Pool,
-            )?;
+            if want_w {
+                gemm(
+                    &mut dw[o[2] + m * dg * d..o[2] + (m + 1) * dg * d],
+                    block(gate_v, n, dg, k, m).t(),
+                    Mat::dense(&dmean, n, d),
+                    Mode::Set,
+                    Threads::Pool,
+                )?;
+            }
         }
         drop((hid_d, gate_d, w_d, out_d, g_d));
         let dev = hidden.device();
@@ -219,7 +224,9 @@ impl CustomOp3 for PriorHeads {
             want_g
                 .then(|| Tensor::from_vec(dgate, (n, k * dg), dev))
                 .transpose()?,
-            Some(Tensor::from_vec(dw, o[3], dev)?),
+            want_w
+                .then(|| Tensor::from_vec(dw, o[3], dev))
+                .transpose()?,
         ))
     }
 }
