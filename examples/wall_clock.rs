@@ -6,7 +6,13 @@
 //! cargo run --release --example wall_clock                        # native/cheetah-run, state, paper sizes
 //! cargo run --release --example wall_clock -- --obs pixels        # 64×64 frames, DINOv2 rows
 //! cargo run --release --example wall_clock -- --size small --iters 20
+//! cargo run --release --example wall_clock -- --bench [--size small] [--rounds 5]   # against PyTorch
 //! ```
+//!
+//! `--bench` times the baseline and GIRL (state observations) against the same iteration in
+//! PyTorch (`scripts/iteration_torch.py`, run by `GIRL_TORCH_PYTHON`, else
+//! `.venv-torch/bin/python`, with this run's sizes), in alternating rounds, and prints the
+//! median of the per-round ratios (ours / PyTorch) for the iteration and each phase.
 //!
 //! Components are measured by difference, one preset change at a time, on real updates (the
 //! trainer's per-phase timers, after `--warmup` untimed updates):
@@ -72,6 +78,12 @@ struct Args {
     /// the frame count); default all B·T.
     #[arg(long)]
     frames_sample: Option<usize>,
+    /// Against PyTorch: alternating rounds of ours and `scripts/iteration_torch.py`.
+    #[arg(long)]
+    bench: bool,
+    /// Rounds of `--bench`.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
 }
 
 /// Mean and standard deviation of one variant's update times, ms.
@@ -82,6 +94,11 @@ struct Timing {
 }
 
 fn time_variant(a: &Args, preset: Preset, sets: &[&str]) -> Result<Timing> {
+    Ok(run_variant(a, preset, sets)?.0)
+}
+
+/// [`time_variant`], with the run's configuration.
+fn run_variant(a: &Args, preset: Preset, sets: &[&str]) -> Result<(Timing, RunConfig)> {
     // episodes as long as one update's collection, so that the run (which ends at an episode
     // end) stops right after the timed updates
     let opts = EnvOptions {
@@ -119,7 +136,7 @@ fn time_variant(a: &Args, preset: Preset, sets: &[&str]) -> Result<Timing> {
         std::process::id()
     ));
     let _ = std::fs::remove_dir_all(&dir);
-    let mut t = Trainer::open(&dir, cfg)?.quiet();
+    let mut t = Trainer::open(&dir, cfg.clone())?.quiet();
     t.run()?;
     let text = std::fs::read_to_string(t.metrics_path())?;
     let _ = std::fs::remove_dir_all(&dir);
@@ -148,7 +165,185 @@ fn time_variant(a: &Args, preset: Preset, sets: &[&str]) -> Result<Timing> {
             *p += x / n;
         }
     }
-    Ok(Timing { mean, std, phases })
+    Ok((Timing { mean, std, phases }, cfg))
+}
+
+/// The PyTorch interpreter of `--bench`.
+fn torch_python() -> Result<PathBuf> {
+    if let Some(p) = std::env::var_os("GIRL_TORCH_PYTHON") {
+        return Ok(PathBuf::from(p));
+    }
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv-torch/bin/python");
+    anyhow::ensure!(
+        p.exists(),
+        "--bench needs PyTorch: set GIRL_TORCH_PYTHON or create .venv-torch (python3 -m venv \
+         .venv-torch && .venv-torch/bin/pip install torch)"
+    );
+    Ok(p)
+}
+
+/// The same iteration in PyTorch, with `cfg`'s sizes: per-phase mean ms (world model,
+/// imagination, actor–critic) and the total.
+fn torch_variant(a: &Args, python: &PathBuf, cfg: &RunConfig) -> Result<Timing> {
+    let g = &cfg.agent;
+    let r = &g.rssm;
+    let ac = &g.actor_critic;
+    let state_dim = r
+        .obs
+        .state_dim
+        .context("--bench times state observations")?;
+    let mut args: Vec<String> = vec![
+        format!("--batch={}", cfg.batch),
+        format!("--seq={}", cfg.seq),
+        format!("--state-dim={state_dim}"),
+        format!("--action-dim={}", r.action_dim),
+        format!("--deter={}", r.deter),
+        format!("--stoch={}", r.stoch),
+        format!("--hidden={}", r.hidden),
+        format!("--embed={}", r.embed),
+        format!("--grounding={}", r.d_g),
+        format!("--ensemble={}", r.ensemble),
+        format!("--proj-hidden={}", r.projector_hidden),
+        format!("--min-std={}", r.min_std),
+        format!("--free-nats={}", r.loss.free_nats),
+        format!("--kl-balance={}", r.loss.kl_balance),
+        format!("--ac-hidden={}", ac.hidden),
+        format!("--horizon={}", g.update.horizon),
+        format!("--intrinsic={}", g.update.intrinsic),
+        format!("--wm-lr={}", g.update.wm_lr),
+        format!("--actor-lr={}", ac.actor_lr),
+        format!("--critic-lr={}", ac.critic_lr),
+        format!("--entropy={}", ac.entropy),
+        format!("--iters={}", a.iters),
+        format!("--warmup={}", a.warmup),
+        format!(
+            "--threads={}",
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        ),
+    ];
+    match &g.grounder {
+        girl_grounding::GrounderConfig::Msae(m) => args.extend([
+            "--grounder=msae".to_string(),
+            format!("--msae-window={}", m.window),
+            format!("--msae-d={}", m.d_model),
+            format!("--msae-heads={}", m.heads),
+            format!("--msae-layers={}", m.layers),
+            format!("--msae-ff={}", m.ff),
+            format!("--msae-mask={}", m.mask_rate),
+        ]),
+        _ => args.push("--grounder=constant".into()),
+    }
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/iteration_torch.py");
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .args(&args)
+        .output()
+        .with_context(|| format!("running {}", python.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "{} failed: {}",
+        script.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(
+        out.stdout
+            .split(|b| *b == b'\n')
+            .rfind(|l| !l.is_empty())
+            .unwrap_or_default(),
+    )?;
+    let mean = |k: &str| -> f64 {
+        let xs: Vec<f64> = v["ms"][k]
+            .as_array()
+            .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+            .unwrap_or_default();
+        xs.iter().sum::<f64>() / xs.len().max(1) as f64
+    };
+    Ok(Timing {
+        mean: mean("total"),
+        std: 0.0,
+        phases: [mean("wm"), mean("imagine"), mean("actor_critic")],
+    })
+}
+
+/// The median of `xs`.
+fn median(mut xs: Vec<f64>) -> f64 {
+    xs.sort_by(f64::total_cmp);
+    xs[xs.len() / 2]
+}
+
+/// `--bench`: rounds of ours and PyTorch's iteration for the baseline and GIRL; prints each
+/// round and the median per-round ratios.
+fn bench(a: &Args) -> Result<()> {
+    anyhow::ensure!(a.obs == ObsFlag::State, "--bench times state observations");
+    let python = torch_python()?;
+    let no_warm = "agent.trust.warm_start=null";
+    let variants: [(&str, Preset, &[&str]); 2] = [
+        ("baseline", Preset::Dreamer, &[]),
+        ("GIRL", Preset::Girl, &[no_warm]),
+    ];
+    // ratios[variant][phase: wm, imagine, actor-critic, total] per round
+    let mut ratios = vec![vec![Vec::new(); 4]; variants.len()];
+    let mut ours_all = vec![Vec::new(); variants.len()];
+    let mut torch_all = vec![Vec::new(); variants.len()];
+    for round in 0..a.rounds {
+        for (i, (name, preset, sets)) in variants.iter().enumerate() {
+            let (ours, cfg) = run_variant(a, *preset, sets)?;
+            let torch = torch_variant(a, &python, &cfg)?;
+            let (o, t) = (
+                [ours.phases[0], ours.phases[1], ours.phases[2], ours.mean],
+                [
+                    torch.phases[0],
+                    torch.phases[1],
+                    torch.phases[2],
+                    torch.mean,
+                ],
+            );
+            eprintln!(
+                "round {round} {name}: ours {:.0} ms, PyTorch {:.0} ms ({:.2})",
+                o[3],
+                t[3],
+                o[3] / t[3]
+            );
+            for p in 0..4 {
+                ratios[i][p].push(o[p] / t[p]);
+            }
+            ours_all[i].push(o);
+            torch_all[i].push(t);
+        }
+    }
+    println!(
+        "| variant ({}, {:?}) | ours ms | PyTorch ms | ours / PyTorch (median of {} rounds) | world model | imagination | actor–critic |",
+        a.env, a.size, a.rounds
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|");
+    for (i, (name, _, _)) in variants.iter().enumerate() {
+        let med = |xs: &Vec<[f64; 4]>, p: usize| median(xs.iter().map(|x| x[p]).collect());
+        println!(
+            "| {name} | {:.0} | {:.0} | **{:.2}** | {:.2} | {:.2} | {:.2} |",
+            med(&ours_all[i], 3),
+            med(&torch_all[i], 3),
+            median(ratios[i][3].clone()),
+            median(ratios[i][0].clone()),
+            median(ratios[i][1].clone()),
+            median(ratios[i][2].clone()),
+        );
+    }
+    let overhead = |xs: &Vec<Vec<[f64; 4]>>| {
+        median(
+            xs[1]
+                .iter()
+                .zip(&xs[0])
+                .map(|(g, b)| g[3] / b[3] - 1.0)
+                .collect(),
+        ) * 100.0
+    };
+    println!();
+    println!(
+        "GIRL over the baseline: ours {:+.1} %, PyTorch {:+.1} % (median over rounds)",
+        overhead(&ours_all),
+        overhead(&torch_all)
+    );
+    Ok(())
 }
 
 /// Mean ms of `f` over `reps` calls after one untimed call.
@@ -164,6 +359,9 @@ fn time_ms(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
 fn main() -> Result<()> {
     girl_nn::runtime::configure()?;
     let a = Args::parse();
+    if a.bench {
+        return bench(&a);
+    }
     let probe = RunConfig::new(
         &a.env,
         EnvOptions {

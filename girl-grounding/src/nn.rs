@@ -1,7 +1,7 @@
 //! Small trainable layers built from [`Var`]s, initialised from a seeded [`Noise`] (candle's
 //! CPU RNG cannot be seeded), with PyTorch's default initialisation.
 
-use candle_core::{DType, Device, Tensor, Var, D};
+use candle_core::{DType, Device, Tensor, Var};
 use girl_traits::Noise;
 
 use crate::Result;
@@ -130,12 +130,10 @@ pub fn param_count(vars: &[Var]) -> usize {
     vars.iter().map(|v| v.elem_count()).sum()
 }
 
-/// A softmax over the last dimension built from differentiable ops (candle-nn's
-/// `softmax_last_dim` has no backward pass).
+/// A differentiable softmax over the last dimension (candle-nn's `softmax_last_dim` has no
+/// backward pass): girl-nn's fused op on the CPU ([`girl_nn::softmax_last`]).
 pub fn softmax_last(x: &Tensor) -> Result<Tensor> {
-    let max = x.max_keepdim(D::Minus1)?.detach();
-    let e = x.broadcast_sub(&max)?.exp()?;
-    Ok(e.broadcast_div(&e.sum_keepdim(D::Minus1)?)?)
+    Ok(girl_nn::softmax_last(x)?)
 }
 
 /// Whether `x` is finite and > 0 (false for NaN).

@@ -73,9 +73,30 @@ impl Linear {
     }
 }
 
-/// LayerNorm over the last dimension, composed of differentiable ops:
-/// `(x − mean) / √(var + eps) · weight + bias`, with the biased variance (as PyTorch).
+/// LayerNorm over the last dimension, `(x − mean) / √(var + eps) · weight + bias` with the
+/// biased variance (as PyTorch), differentiable: one fused op on the CPU for f32
+/// ([`crate::norm::LayerNormOp`]), [`layer_norm_ops`] elsewhere or with fused ops off.
 pub fn layer_norm(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
+    let d = x.dim(D::Minus1)?;
+    if weight.dims() != [d] || bias.dims() != [d] {
+        return Err(Error::shape(
+            "layer_norm weight/bias",
+            [d],
+            (weight.dims(), bias.dims()),
+        ));
+    }
+    let f32s = [x, weight, bias]
+        .iter()
+        .all(|t| t.dtype() == candle_core::DType::F32);
+    if crate::runtime::fused_on(x.device()) && f32s {
+        return Ok(crate::norm::layer_norm_fused(x, weight, bias, eps)?);
+    }
+    layer_norm_ops(x, weight, bias, eps)
+}
+
+/// [`layer_norm`] composed of candle's differentiable ops (any device and dtype): the
+/// reference of the fused op.
+pub fn layer_norm_ops(x: &Tensor, weight: &Tensor, bias: &Tensor, eps: f64) -> Result<Tensor> {
     let d = x.dim(D::Minus1)?;
     if weight.dims() != [d] || bias.dims() != [d] {
         return Err(Error::shape(

@@ -128,6 +128,7 @@ class Rssm(nn.Module):
         qm = torch.stack(means, 1).reshape(N, d)
         qs = torch.stack(stds, 1).reshape(N, d)
         feat = torch.cat([h, z], 1)
+        self.last_states = (h.detach(), z.detach())  # imagination's start states (iteration_torch.py)
         if self.pixels:
             target = obs.reshape(N, *obs.shape[2:]) - 0.5
         else:
