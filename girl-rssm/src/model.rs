@@ -356,6 +356,9 @@ impl Rssm {
         let n = self.cfg.deter;
         let x = Tensor::cat(&[z, a, h], 1)?;
         let g = self.params.gru.fwd(&x)?;
+        if girl_nn::runtime::fused_on(g.device()) && g.dtype() == DType::F32 {
+            return Ok(crate::fused::cell::gru_cell_op(&g, h)?);
+        }
         let r = sigmoid(&g.narrow(1, 0, n)?)?;
         let cand = (r * g.narrow(1, n, n)?)?.tanh()?;
         let u = sigmoid(&g.narrow(1, 2 * n, n)?.affine(1.0, -1.0)?)?;

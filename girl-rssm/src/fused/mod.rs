@@ -1,5 +1,6 @@
 //! The world model's own fused CPU ops: the posterior roll ([`recur`]: GRU + posterior over
-//! the sequence, with BPTT), the prior members' second layers and gates ([`heads`]), and the
+//! the sequence, with BPTT), one GRU step's gates ([`cell`]: imagination and open-loop rolls),
+//! the prior members' second layers and gates ([`heads`]), and the
 //! member KL that gives the drift ([`kl`]). Generic layers (dense, convolutions) and the GEMM
 //! they share are girl-nn's.
 //!
@@ -17,6 +18,7 @@
 //! * **Own backward.** Each op is a candle `CustomOp` whose `bwd` is written out, so autodiff
 //!   sees one node per op.
 
+pub(crate) mod cell;
 pub(crate) mod heads;
 pub(crate) mod kl;
 pub(crate) mod recur;

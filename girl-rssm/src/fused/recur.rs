@@ -39,7 +39,7 @@ use girl_nn::{gemm, simd_fn, MatRef as Mat, Mode, Packed, Threads};
 simd_fn! {
     /// One row of the GRU cell: gates from the pre-activations `g = [g_r | g_c | g_u]` and
     /// the masked previous state `hm`; writes `r, g_c, ĥ, u` and `h`.
-    fn gru_cell(
+    pub(crate) fn gru_cell(
         g: &[f32],
         hm: &[f32],
         r: &mut [f32],
@@ -69,7 +69,7 @@ simd_fn! {
     /// `[r, g_c, ĥ, u, hm, dh]`, the gradients of the three pre-activations and of `hm`
     /// through the direct path `h = hm (1 − u) + u ĥ` (the path through `x·W` is added by the
     /// caller).
-    fn gru_cell_bwd(
+    pub(crate) fn gru_cell_bwd(
         saved: [&[f32]; 6],
         dg_r: &mut [f32],
         dg_c: &mut [f32],
