@@ -42,7 +42,8 @@ for k in $variants; do
             # resolves other features and rebuilds the dependencies)
             cargo test -q --workspace --lib --no-fail-fast \
                 --test gradients --test training --test dfm --test weights --test shapes \
-                --test dinov2_golden --test conformance --test msae_training
+                --test dinov2_golden --test conformance --test msae_training &&
+                cargo test -q --test train fused_and_reference_paths_train_alike
         else
             cargo test -q --test train learns_native_reach_short -- --ignored
         fi

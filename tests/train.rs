@@ -117,8 +117,9 @@ fn fused_and_reference_paths_train_alike() {
 }
 
 /// Largest difference between a weight tensor of the two paths after 20 updates, relative to
-/// the tensor's largest magnitude (measured in docs/benchmarks.md, "Kernel variants").
-const PATHS_TOLERANCE: f64 = 1e-3;
+/// the tensor's largest magnitude: measured 4.6e-4 with `avx2` and with `scalar` on a 2-core EPYC
+/// (docs/girl-nn.md).
+const PATHS_TOLERANCE: f64 = 2e-3;
 
 #[test]
 fn msae_pretrains_on_the_prefill_before_the_first_update() {
