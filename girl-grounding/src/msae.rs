@@ -19,7 +19,7 @@ use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use girl_traits::{Grounder, GrounderInput, GrounderTraining, Noise, ObsBatch};
 use serde::{Deserialize, Serialize};
 
-use crate::nn::{linear, softmax_last, LayerNorm, Linear};
+use crate::nn::{linear, LayerNorm, Linear};
 use crate::proj::Projection;
 use crate::{GroundingError, Result};
 
@@ -379,10 +379,8 @@ impl MsaeGrounder {
     /// Encoder outputs `[N, W, d_model]` for windows with `valid` `[N, W]` and an optional
     /// temporal mask `[N, W]` (1 = replaced by the mask token).
     fn encode(&self, window: &Tensor, valid: &Tensor, mask: Option<&Tensor>) -> Result<Tensor> {
-        let (n, w, _) = window.dims3()?;
         let d = self.cfg.d_model;
         let heads = self.cfg.heads;
-        let dh = d / heads;
         let x = window
             .to_dtype(DType::F32)?
             .broadcast_mul(&valid.unsqueeze(2)?)?;
@@ -394,18 +392,12 @@ impl MsaeGrounder {
                 + m.broadcast_mul(&self.mask_token.as_tensor().reshape((1, 1, d))?)?)?;
         }
         x = x.broadcast_add(&self.pos.unsqueeze(0)?)?;
-        // Additive key-padding bias [N, 1, 1, W]: 0 for real states, −1e9 for padding.
-        let bias = ((valid - 1.0)? * 1e9)?.reshape((n, 1, 1, w))?;
+        // Additive key-padding bias [N, W]: 0 for real states, −1e9 for padding.
+        let bias = ((valid - 1.0)? * 1e9)?;
         for b in &self.blocks {
             let h = b.ln1.forward(&x)?;
-            let qkv = dense_rows(&b.qkv, &h)?
-                .reshape((n, w, 3, heads, dh))?
-                .permute((2, 0, 3, 1, 4))?;
-            let q = (qkv.get(0)?.contiguous()? * (dh as f64).powf(-0.5))?;
-            let k = qkv.get(1)?.contiguous()?;
-            let v = qkv.get(2)?.contiguous()?;
-            let att = softmax_last(&q.matmul(&k.t()?)?.broadcast_add(&bias)?)?;
-            let a = att.matmul(&v)?.transpose(1, 2)?.reshape((n, w, d))?;
+            // softmax(q kᵀ/√dh + bias) v per head, one fused op on the CPU
+            let a = girl_nn::attention::attention(&dense_rows(&b.qkv, &h)?, &bias, heads)?;
             x = (x + dense_rows(&b.out, &a)?)?;
             let h = b.ln2.forward(&x)?;
             x = (&x + dense_rows(&b.ff2, &dense_rows(&b.ff1, &h)?.gelu_erf()?)?)?;

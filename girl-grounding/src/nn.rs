@@ -130,12 +130,6 @@ pub fn param_count(vars: &[Var]) -> usize {
     vars.iter().map(|v| v.elem_count()).sum()
 }
 
-/// A differentiable softmax over the last dimension (candle-nn's `softmax_last_dim` has no
-/// backward pass): girl-nn's fused op on the CPU ([`girl_nn::softmax_last`]).
-pub fn softmax_last(x: &Tensor) -> Result<Tensor> {
-    Ok(girl_nn::softmax_last(x)?)
-}
-
 /// Whether `x` is finite and > 0 (false for NaN).
 pub fn positive(x: f64) -> bool {
     x.is_finite() && x > 0.0

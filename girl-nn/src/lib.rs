@@ -29,6 +29,7 @@
 //! ```
 
 pub mod alloc;
+pub mod attention;
 pub mod conv;
 pub mod cpu;
 pub mod dense;
