@@ -31,6 +31,8 @@ part() {
 
 echo "== CPU kernel variant: ${GIRL_CPU_KERNEL:-auto (the widest this CPU has)}"
 part "workspace tests" cargo test --workspace --no-fail-fast
+# the GEMM bounds checks in a release build, where overflowing index arithmetic would wrap
+part "GEMM bounds (release)" cargo test --release -p girl-nn --lib gemm::tests::huge_strides
 
 if part "python venv (scripts/setup-python.sh)" bash scripts/setup-python.sh; then
     export VIRTUAL_ENV="$PWD/.venv" PYO3_PYTHON="$PWD/.venv/bin/python"

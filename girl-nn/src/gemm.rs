@@ -171,13 +171,34 @@ impl<'a> MatRef<'a> {
         }
     }
 
-    /// Whether every element lies inside `data`.
+    /// Whether every element lies inside `data` (false when the index arithmetic overflows).
     pub fn in_bounds(&self) -> bool {
-        self.rows == 0
-            || self.cols == 0
-            || (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride
-                < self.data.len()
+        extent(self.rows, self.cols, self.row_stride, self.col_stride)
+            .is_some_and(|e| e <= self.data.len())
     }
+}
+
+/// One past the largest index a `rows × cols` view with these strides touches (0 for an empty
+/// view), or `None` when that index does not fit a `usize`: the bounds checks of the products
+/// use it, so that a huge stride is an error rather than a wrapped, passing check.
+pub(crate) fn extent(
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
+) -> Option<usize> {
+    if rows == 0 || cols == 0 {
+        return Some(0);
+    }
+    (rows - 1)
+        .checked_mul(row_stride)?
+        .checked_add((cols - 1).checked_mul(col_stride)?)?
+        .checked_add(1)
+}
+
+/// Whether a row-major `[m, n]` destination with row stride `rs ≥ n` fits in `len` values.
+pub(crate) fn dst_fits(m: usize, n: usize, rs: usize, len: usize) -> bool {
+    m == 0 || n == 0 || (rs >= n && extent(m, n, rs, 1).is_some_and(|e| e <= len))
 }
 
 /// Products of at least this many multiply-adds may use rayon's threads.
@@ -197,8 +218,7 @@ fn product(
     parallel: bool,
 ) -> candle_core::Result<()> {
     let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
-    let dst_fits = m == 0 || n == 0 || (dst_rs >= n && (m - 1) * dst_rs + n <= dst.len());
-    if rhs.rows != k || !lhs.in_bounds() || !rhs.in_bounds() || !dst_fits {
+    if rhs.rows != k || !lhs.in_bounds() || !rhs.in_bounds() || !dst_fits(m, n, dst_rs, dst.len()) {
         candle_core::bail!(
             "GEMM operands: expected [{m}, {k}] · [{k}, {n}] inside their slices, got [{m}, {k}] \
              · [{}, {n}], dst {} values with row stride {dst_rs}",
@@ -301,7 +321,7 @@ fn halves(
 ) -> candle_core::Result<()> {
     let n = rhs.cols;
     let threads = candle_core::utils::get_num_threads();
-    if threads < 2 || n < 64 || dst_rs != n || dst.len() < lhs.rows * n {
+    if threads < 2 || n < 64 || dst_rs != n || !dst_fits(lhs.rows, n, n, dst.len()) {
         return product(dst, dst_rs, lhs, rhs, accumulate, scale, true);
     }
     let half = (n / 2).div_ceil(16) * 16;

@@ -5,8 +5,8 @@
 //! candle 0.11 runs every elementwise op of ≥ 64 Ki elements on its own barrier pool whose
 //! caller spins until every worker is done. When another process (or another test thread) holds
 //! the other core, a worker is descheduled and the caller spins through its time slice, which
-//! makes an update several times slower (measured in `docs/benchmarks.md`, "candle's
-//! elementwise thread pool"). Elementwise ops compute each element
+//! makes an update several times slower (measured in `docs/history/benchmarks-2026.md`,
+//! "candle's elementwise thread pool"). Elementwise ops compute each element
 //! independently, so the pool's size never changes a result; matrix products keep their own
 //! (rayon) threads either way.
 //!

@@ -278,9 +278,10 @@ pub(super) fn packed_product(
             1.0,
         );
     };
-    let contiguous = x.col_stride == 1 && x.row_stride == k && x.data.len() >= m * k;
-    let dst_fits = m == 0 || (dst_rs >= n && (m - 1) * dst_rs + n <= dst.len());
-    if k != w.k || !dst_fits || !contiguous {
+    let contiguous = x.col_stride == 1
+        && x.row_stride == k
+        && m.checked_mul(k).is_some_and(|mk| x.data.len() >= mk);
+    if k != w.k || !super::dst_fits(m, n, dst_rs, dst.len()) || !contiguous {
         candle_core::bail!(
             "packed product [{m}, {k}] · [{}, {n}] into {} values with row stride {dst_rs} (x \
              must be row-major)",

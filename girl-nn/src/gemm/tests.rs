@@ -47,6 +47,51 @@ fn gemm_reads_strided_views_and_checks_bounds() {
     .is_err());
 }
 
+/// Strides whose index arithmetic overflows a `usize` are an error in every build (before the
+/// checked arithmetic a release build wrapped them into a passing bounds check), for views,
+/// strided destinations and packed products.
+#[test]
+fn huge_strides_are_errors_not_wrapped_bounds() {
+    let a = [1.0f32; 8];
+    let mut c = [0.0f32; 4];
+    let huge = usize::MAX / 2 + 2;
+    let wrapped = MatRef {
+        data: &a,
+        rows: 3,
+        cols: 2,
+        row_stride: huge,
+        col_stride: 1,
+    };
+    assert!(!wrapped.in_bounds());
+    let rhs = MatRef::dense(&a[..4], 2, 2);
+    for t in [Threads::Caller, Threads::Pool, Threads::Halves] {
+        assert!(gemm(&mut c[..], wrapped, rhs, Mode::Set, t).is_err());
+        assert!(gemm(&mut c[..], rhs, wrapped.t(), Mode::Set, t).is_err());
+        assert!(gemm(Dst::strided(&mut c[..], huge), rhs, rhs, Mode::Set, t).is_err());
+    }
+    assert_eq!(extent(3, 2, huge, 1), None);
+    assert_eq!(extent(0, 2, huge, 1), Some(0));
+    assert_eq!(extent(2, 3, 4, 1), Some(7));
+    let packed = Packed::new(MatRef::dense(&a[..4], 2, 2));
+    let lhs = MatRef::dense(&a[..4], 2, 2);
+    assert!(gemm(
+        Dst::strided(&mut c[..], huge),
+        lhs,
+        &packed,
+        Mode::Set,
+        Threads::Caller
+    )
+    .is_err());
+    assert!(gemm(
+        &mut c[..],
+        MatRef { rows: huge, ..lhs },
+        &packed,
+        Mode::Set,
+        Threads::Caller
+    )
+    .is_err());
+}
+
 /// The packed kernel equals the `gemm` crate on every variant this CPU has, for widths
 /// that are not multiples of a panel, rows not multiples of the 4-row tile, and both write
 /// modes.
