@@ -42,6 +42,7 @@ fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
 }
 
 /// The matrix views of the GEMMs.
+use girl_nn::cpu::erf;
 use girl_nn::{gemm, Dst, MatRef as View, Mode, Threads};
 
 /// `out [m, n] = x [m, k] · w [k, n]` (the bias is added by the pass that follows).
@@ -116,26 +117,6 @@ girl_nn::simd_fn! {
             o[j] = (r[j] - mean) * inv * g[j] + b[j];
         }
     }
-}
-
-/// `erf` as a rational function on [−4, 4] (Eigen's float `erf`, a few ulp; |erf| rounds to 1
-/// beyond 4). No `exp` and no branches, so GELU's loop vectorises.
-#[inline]
-fn erf(x: f32) -> f32 {
-    let x = x.clamp(-4.0, 4.0);
-    let x2 = x * x;
-    let mut p = x2 * -2.726_142_3e-10 + 2.770_681_4e-8;
-    p = x2 * p - 2.101_024e-6;
-    p = x2 * p - 5.692_506_4e-5;
-    p = x2 * p - 7.349_906_3e-4;
-    p = x2 * p - 2.954_6e-3;
-    p = x2 * p - 1.609_603_3e-2;
-    p *= x;
-    let mut q = x2 * -1.456_607_2e-5 - 2.133_740_6e-4;
-    q = x2 * q - 1.682_827e-3;
-    q = x2 * q - 7.373_329_2e-3;
-    q = x2 * q - 1.426_474e-2;
-    p / q
 }
 
 /// Exact (erf) GELU of `x + b` in place (`b` has one entry per column of the `[rows, n]` `x`).
@@ -302,22 +283,4 @@ pub(crate) fn cls_forward(
     let mut y = vec![0f32; n * d];
     layer_norm(&x, d, norm, eps, &mut y)?;
     Ok(Tensor::from_vec(y, (n, d), tokens.device())?)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::erf;
-
-    #[test]
-    fn erf_is_accurate() {
-        for i in -600..=600 {
-            let x = i as f32 / 100.0;
-            let want = libm::erf(x as f64) as f32;
-            assert!(
-                (erf(x) - want).abs() < 3e-7,
-                "erf({x}) = {} vs {want}",
-                erf(x)
-            );
-        }
-    }
 }

@@ -400,7 +400,7 @@ impl MsaeGrounder {
             let a = girl_nn::attention::attention(&dense_rows(&b.qkv, &h)?, &bias, heads)?;
             x = (x + dense_rows(&b.out, &a)?)?;
             let h = b.ln2.forward(&x)?;
-            x = (&x + dense_rows(&b.ff2, &dense_rows(&b.ff1, &h)?.gelu_erf()?)?)?;
+            x = (&x + dense_rows(&b.ff2, &girl_nn::gelu::gelu(&dense_rows(&b.ff1, &h)?)?)?)?;
         }
         self.ln_f.forward(&x)
     }
@@ -445,7 +445,10 @@ impl MsaeGrounder {
         valid: &Tensor,
         mask: Tensor,
     ) -> Result<MsaeLoss> {
-        let recon = dense_rows(&self.head2, &dense_rows(&self.head1, h)?.gelu_erf()?)?;
+        let recon = dense_rows(
+            &self.head2,
+            &girl_nn::gelu::gelu(&dense_rows(&self.head1, h)?)?,
+        )?;
         let target = window
             .to_dtype(DType::F32)?
             .broadcast_mul(&valid.unsqueeze(2)?)?;

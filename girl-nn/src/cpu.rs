@@ -31,6 +31,39 @@ pub fn elu_slope(y: f32) -> f32 {
     (y + 1.0).min(1.0)
 }
 
+/// `erf` as a rational function on [−4, 4] (Eigen's float `erf`, a few ulp; |erf| rounds to 1
+/// beyond 4). No `exp` and no branches, so GELU's loop vectorises.
+#[inline(always)]
+pub fn erf(x: f32) -> f32 {
+    let x = x.clamp(-4.0, 4.0);
+    let x2 = x * x;
+    let mut p = x2 * -2.726_142_3e-10 + 2.770_681_4e-8;
+    p = x2 * p - 2.101_024e-6;
+    p = x2 * p - 5.692_506_4e-5;
+    p = x2 * p - 7.349_906_3e-4;
+    p = x2 * p - 2.954_6e-3;
+    p = x2 * p - 1.609_603_3e-2;
+    p *= x;
+    let mut q = x2 * -1.456_607_2e-5 - 2.133_740_6e-4;
+    q = x2 * q - 1.682_827e-3;
+    q = x2 * q - 7.373_329_2e-3;
+    q = x2 * q - 1.426_474e-2;
+    p / q
+}
+
+/// Exact GELU `x Φ(x)`, `Φ(x) = (1 + erf(x/√2)) / 2`, on the rational [`erf`].
+#[inline(always)]
+pub fn gelu(x: f32) -> f32 {
+    0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2))
+}
+
+/// `gelu′(x) = Φ(x) + x φ(x)` with the normal density `φ` on the branch-free [`exp`].
+#[inline(always)]
+pub fn gelu_slope(x: f32) -> f32 {
+    const INV_SQRT_2PI: f32 = 0.398_942_3;
+    0.5 * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2)) + x * INV_SQRT_2PI * exp(-0.5 * x * x)
+}
+
 /// `acc[j] += Σ_i m[i, j]` for a row-major `m` with `acc.len()` columns.
 pub fn col_sums(acc: &mut [f32], m: &[f32]) {
     for row in m.chunks_exact(acc.len()) {
