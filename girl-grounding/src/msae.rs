@@ -48,16 +48,11 @@ impl Default for PretrainConfig {
     }
 }
 
-/// A linear layer on `x` `[..., in]` as one fused dense op over its rows (girl-nn's
-/// [`Linear::fwd`]), reshaped back to `[..., out]`.
-fn dense_rows(l: &Linear, x: &Tensor) -> Result<Tensor> {
-    let mut dims = x.dims().to_vec();
-    let inp = l.input();
-    let y = l.fwd(&x.reshape((x.elem_count() / inp.max(1), inp))?)?;
-    if let Some(last) = dims.last_mut() {
-        *last = l.output();
-    }
-    Ok(y.reshape(dims)?)
+/// c̃: the mean of encoder outputs `h` `[N, W, d]` over each window's real positions (`valid`
+/// `[N, W]`).
+fn mean_over_real(h: &Tensor, valid: &Tensor) -> Result<Tensor> {
+    let v = valid.unsqueeze(2)?;
+    Ok(h.broadcast_mul(&v)?.sum(1)?.broadcast_div(&v.sum(1)?)?)
 }
 
 /// How to build an [`MsaeGrounder`].
@@ -384,7 +379,7 @@ impl MsaeGrounder {
         let x = window
             .to_dtype(DType::F32)?
             .broadcast_mul(&valid.unsqueeze(2)?)?;
-        let mut x = dense_rows(&self.embed, &x)?;
+        let mut x = self.embed.fwd(&x)?;
         if let Some(m) = mask {
             let m = m.unsqueeze(2)?;
             let keep = (1.0 - &m)?;
@@ -397,10 +392,10 @@ impl MsaeGrounder {
         for b in &self.blocks {
             let h = b.ln1.forward(&x)?;
             // softmax(q kᵀ/√dh + bias) v per head, one fused op on the CPU
-            let a = girl_nn::attention::attention(&dense_rows(&b.qkv, &h)?, &bias, heads)?;
-            x = (x + dense_rows(&b.out, &a)?)?;
+            let a = girl_nn::attention::attention(&b.qkv.fwd(&h)?, &bias, heads)?;
+            x = (x + b.out.fwd(&a)?)?;
             let h = b.ln2.forward(&x)?;
-            x = (&x + dense_rows(&b.ff2, &girl_nn::gelu::gelu(&dense_rows(&b.ff1, &h)?)?)?)?;
+            x = (&x + b.ff2.fwd(&girl_nn::gelu::gelu(&b.ff1.fwd(&h)?)?)?)?;
         }
         self.ln_f.forward(&x)
     }
@@ -409,8 +404,7 @@ impl MsaeGrounder {
     pub fn embed(&self, window: &Tensor, valid: Option<&Tensor>) -> Result<Tensor> {
         let valid = self.check(window, valid)?;
         let h = self.encode(window, &valid, None)?;
-        let v = valid.unsqueeze(2)?;
-        Ok(h.broadcast_mul(&v)?.sum(1)?.broadcast_div(&v.sum(1)?)?)
+        mean_over_real(&h, &valid)
     }
 
     /// Draws the Bernoulli(mask_rate) temporal mask `[N, W]`, restricted to real positions.
@@ -431,8 +425,7 @@ impl MsaeGrounder {
         let valid = self.check(window, valid)?;
         let mask = self.draw_mask(&valid, noise)?;
         let h = self.encode(window, &valid, Some(&mask))?;
-        let v = valid.unsqueeze(2)?;
-        let c = h.broadcast_mul(&v)?.sum(1)?.broadcast_div(&v.sum(1)?)?;
+        let c = mean_over_real(&h, &valid)?;
         let loss = self.reconstruction(&h, window, &valid, mask)?;
         Ok((c, loss))
     }
@@ -445,10 +438,7 @@ impl MsaeGrounder {
         valid: &Tensor,
         mask: Tensor,
     ) -> Result<MsaeLoss> {
-        let recon = dense_rows(
-            &self.head2,
-            &girl_nn::gelu::gelu(&dense_rows(&self.head1, h)?)?,
-        )?;
+        let recon = self.head2.fwd(&girl_nn::gelu::gelu(&self.head1.fwd(h)?)?)?;
         let target = window
             .to_dtype(DType::F32)?
             .broadcast_mul(&valid.unsqueeze(2)?)?;

@@ -387,13 +387,22 @@ pub fn dense_act(y: &Tensor, act: DenseAct) -> candle_core::Result<Tensor> {
     }
 }
 
-/// `act(x·W + b)` for `x` `[N, in]`: the fused op on CPU, candle's ops elsewhere.
+/// `act(x·W + b)` for `x` `[..., in]` (any rank ≥ 2, applied to the rows of the last
+/// dimension): the fused op on CPU, candle's ops elsewhere.
 pub fn dense(
     x: &Tensor,
     w: &Tensor,
     b: Option<&Tensor>,
     act: DenseAct,
 ) -> candle_core::Result<Tensor> {
+    if x.rank() > 2 {
+        let mut dims = x.dims().to_vec();
+        let inp = dims[dims.len() - 1];
+        let y = dense(&x.reshape((x.elem_count() / inp.max(1), inp))?, w, b, act)?;
+        let last = dims.len() - 1;
+        dims[last] = y.dim(1)?;
+        return y.reshape(dims);
+    }
     if crate::runtime::fused_on(x.device()) && x.rank() == 2 && x.dtype() == candle_core::DType::F32
     {
         let x = x.contiguous()?;

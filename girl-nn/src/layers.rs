@@ -40,12 +40,12 @@ impl Linear {
         self.w.dims()[1]
     }
 
-    /// `x` `[N, in]` → `x·W + b` `[N, out]`.
+    /// `x` `[..., in]` → `x·W + b` `[..., out]`.
     pub fn fwd(&self, x: &Tensor) -> Result<Tensor> {
         self.fwd_act(x, DenseAct::Identity)
     }
 
-    /// `act(x·W + b)`, one fused op on the CPU ([`dense`]).
+    /// `act(x·W + b)` over the rows of `x` `[..., in]`, one fused op on the CPU ([`dense`]).
     pub fn fwd_act(&self, x: &Tensor, act: DenseAct) -> Result<Tensor> {
         Ok(dense(x, &self.w, self.b.as_ref(), act)?)
     }

@@ -87,7 +87,7 @@ impl SpectralLinear {
             .squeeze(0)?)
     }
 
-    /// `x` `[N, in]` → `x·(W / σ)ᵀ + b` `[N, out]`.
+    /// `x` `[..., in]` → `x·(W / σ)ᵀ + b` `[..., out]`.
     fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let w = self.weight.broadcast_div(&self.sigma(train)?)?;
         Ok(Linear::new(w, Some(self.bias.clone()))?.fwd(x)?)
@@ -128,19 +128,9 @@ impl Mlp {
 
     /// The network on `x` `[..., F]` (and task one-hots `[..., tasks]`) → `[..., out]`.
     pub(super) fn forward(&self, x: &Tensor, task: Option<&Tensor>, train: bool) -> Result<Tensor> {
-        let dims = x.dims().to_vec();
-        let f = dims.last().copied().unwrap_or(0);
-        let rows = x.elem_count() / f.max(1);
-        let mut h = x.reshape((rows, f))?;
-        let task = match (task, self.film.is_empty()) {
-            (Some(t), false) => {
-                let n = t.dim(D::Minus1)?;
-                Some(t.reshape((t.elem_count() / n.max(1), n))?)
-            }
-            _ => None,
-        };
+        let mut h = x.clone();
         for (i, l) in self.layers.iter().enumerate() {
-            h = match (self.film.get(i), &task) {
+            h = match (self.film.get(i), task) {
                 (Some(film), Some(task)) => {
                     let y = l.fwd(&h)?;
                     let gb = film.fwd(task)?;
@@ -153,11 +143,6 @@ impl Mlp {
                 _ => l.fwd_act(&h, DenseAct::Elu)?,
             };
         }
-        let y = self.head.forward(&h, train)?;
-        let mut out = dims;
-        if let Some(last) = out.last_mut() {
-            *last = y.dim(1)?;
-        }
-        Ok(y.reshape(out)?)
+        self.head.forward(&h, train)
     }
 }
