@@ -64,6 +64,12 @@ pub fn gelu_slope(x: f32) -> f32 {
     0.5 * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2)) + x * INV_SQRT_2PI * exp(-0.5 * x * x)
 }
 
+/// Rows of `row_len` values per parallel task, so that a task covers about `elements` values
+/// (at least one row): the block size of the fused ops' row-wise passes.
+pub fn rows_per_task(row_len: usize, elements: usize) -> usize {
+    (elements / row_len.max(1)).max(1)
+}
+
 /// `acc[j] += Σ_i m[i, j]` for a row-major `m` with `acc.len()` columns.
 pub fn col_sums(acc: &mut [f32], m: &[f32]) {
     for row in m.chunks_exact(acc.len()) {

@@ -11,7 +11,7 @@
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
-use crate::cpu::{data, elu, elu_slope, sigmoid, slice};
+use crate::cpu::{data, elu, elu_slope, rows_per_task, sigmoid, slice};
 use crate::gemm::{gemm, MatRef as Mat, Mode, Threads};
 use crate::simd_fn;
 
@@ -55,11 +55,6 @@ simd_fn! {
 
 /// Element-wise passes over at least this many values are split over rayon's threads.
 const PAR_MIN: usize = 1 << 16;
-
-/// Rows per block when a `[rows, c]` matrix is processed in row blocks on rayon's threads.
-fn block_rows(c: usize) -> usize {
-    (PAR_MIN / c.max(1)).max(1)
-}
 
 /// The column sums of a `[rows, c]` matrix from its row blocks' partial sums, each block given
 /// as its values by `blocks` (which may compute them in the same pass).
@@ -211,7 +206,7 @@ impl Dense {
         let dx = dx.map(|dx| Tensor::from_vec(dx, (n, k), dev)).transpose()?;
         let dw = dw.map(|dw| Tensor::from_vec(dw, (k, m), dev)).transpose()?;
         let db = if with_bias {
-            let db = col_sums_of_blocks(dv.par_chunks(block_rows(m) * m.max(1)), m);
+            let db = col_sums_of_blocks(dv.par_chunks(rows_per_task(m, PAR_MIN) * m.max(1)), m);
             Some(Tensor::from_vec(db, m, dev)?)
         } else {
             None
@@ -320,7 +315,7 @@ impl CustomOp2 for BiasAct {
         let b = slice(s2, l2, "bias", c)?;
         let mut y = x.to_vec();
         let act = self.act;
-        y.par_chunks_mut(block_rows(c) * c.max(1))
+        y.par_chunks_mut(rows_per_task(c, PAR_MIN) * c.max(1))
             .for_each(|chunk| {
                 for row in chunk.chunks_exact_mut(c) {
                     row.iter_mut().zip(b).for_each(|(v, bj)| *v += bj);
@@ -344,7 +339,7 @@ impl CustomOp2 for BiasAct {
         if g.len() != n || y.len() != n || c == 0 {
             candle_core::bail!("bias-act: backward got tensors of the wrong size")
         }
-        let block = block_rows(c) * c;
+        let block = rows_per_task(c, PAR_MIN) * c;
         let mut dv = vec![0.0f32; n];
         let act = self.act;
         // dv = dy ⊙ act′(y) and its column sums in one pass over each block

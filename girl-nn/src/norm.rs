@@ -8,12 +8,10 @@
 use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Shape, Tensor, D};
 use rayon::prelude::*;
 
-use crate::cpu::{data, slice};
+use crate::cpu::{data, rows_per_task, slice};
 
-/// Rows per rayon task: about 16 Ki elements.
-fn rows_per_task(d: usize) -> usize {
-    (16 * 1024 / d.max(1)).max(1)
-}
+/// Values per rayon task.
+const TASK: usize = 16 * 1024;
 
 /// Mean and `1 / √(var + eps)` of a row (the biased variance, as PyTorch).
 #[inline]
@@ -52,7 +50,7 @@ impl CustomOp3 for LayerNormOp {
         let b = slice(s3, l3, "layer-norm bias", d)?;
         let mut y = vec![0.0f32; n];
         if d > 0 {
-            let block = rows_per_task(d) * d;
+            let block = rows_per_task(d, TASK) * d;
             y.par_chunks_mut(block)
                 .zip(x.par_chunks(block))
                 .for_each(|(yc, xc)| {
@@ -84,7 +82,7 @@ impl CustomOp3 for LayerNormOp {
         }
         let want_x = x.track_op();
         let mut dx = vec![0.0f32; if want_x { n } else { 0 }];
-        let block = rows_per_task(d) * d;
+        let block = rows_per_task(d, TASK) * d;
         let eps = self.eps;
         // per block: dx rows, and the block's partial Σ dy·x̂ and Σ dy
         let partial = |xc: &[f32], gc: &[f32], mut dxc: Option<&mut [f32]>| {
@@ -161,7 +159,7 @@ impl CustomOp1 for SoftmaxLast {
         let x = slice(s, l, "softmax input", n)?;
         let mut y = vec![0.0f32; n];
         if d > 0 {
-            let block = rows_per_task(d) * d;
+            let block = rows_per_task(d, TASK) * d;
             y.par_chunks_mut(block)
                 .zip(x.par_chunks(block))
                 .for_each(|(yc, xc)| {
@@ -190,7 +188,7 @@ impl CustomOp1 for SoftmaxLast {
         }
         // dx = y ⊙ (dy − Σ dy·y)
         let mut dx = vec![0.0f32; n];
-        let block = rows_per_task(d) * d;
+        let block = rows_per_task(d, TASK) * d;
         dx.par_chunks_mut(block)
             .zip(y.par_chunks(block).zip(g.par_chunks(block)))
             .for_each(|(dc, (yc, gc))| {

@@ -14,14 +14,12 @@
 use candle_core::{CpuStorage, CustomOp2, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
-use girl_nn::cpu::{data, slice};
+use girl_nn::cpu::{data, rows_per_task, slice};
 
 use super::recur::{gru_cell, gru_cell_bwd};
 
-/// Rows per rayon task.
-fn rows_per_task(n: usize) -> usize {
-    (8 * 1024 / n.max(1)).max(1)
-}
+/// Values per rayon task.
+const TASK: usize = 8 * 1024;
 
 /// The fused gates of one GRU step.
 #[derive(Clone, Copy, Debug)]
@@ -59,7 +57,7 @@ impl CustomOp2 for GruCell {
         let g = slice(s1, l1, "gru gates", rows * 3 * n)?;
         let h = slice(s2, l2, "gru state", rows * n)?;
         let mut out = vec![0.0f32; rows * n];
-        let per = rows_per_task(n);
+        let per = rows_per_task(n, TASK);
         out.par_chunks_mut(per * n)
             .zip(g.par_chunks(per * 3 * n).zip(h.par_chunks(per * n)))
             .for_each(|(oc, (gc, hc))| {
@@ -93,7 +91,7 @@ impl CustomOp2 for GruCell {
         }
         let mut dg = vec![0.0f32; rows * 3 * n];
         let mut dhm = vec![0.0f32; rows * n];
-        let per = rows_per_task(n);
+        let per = rows_per_task(n, TASK);
         dg.par_chunks_mut(per * 3 * n)
             .zip(dhm.par_chunks_mut(per * n))
             .zip(gs.par_chunks(per * 3 * n).zip(hs.par_chunks(per * n)))
