@@ -315,10 +315,9 @@ impl ActorCritic {
         // the entropy estimates stay in the graph: the bonus must reach the actor
         let objective = ((&returns / scale)? + (&traj.entropies * self.cfg.entropy)?)?;
         let actor_loss = (objective * &weights)?.mean_all()?.neg()?;
-        let mut grads = actor_loss.backward()?;
+        let mut actor_grads = actor_loss.backward()?;
         let actor_vars = self.actor_opt.vars();
-        let actor_norm = clip_grad_norm(&mut grads, &actor_vars, self.cfg.grad_clip)?;
-        self.actor_opt.step(&grads)?;
+        let actor_norm = clip_grad_norm(&mut actor_grads, &actor_vars, self.cfg.grad_clip)?;
 
         // critic: regress detached returns, regularised towards the slow critic
         let f = feats.detach().narrow(0, 0, h)?;
@@ -336,10 +335,21 @@ impl ActorCritic {
         let td = ((&v - &target)?.sqr()? * 0.5)?;
         let reg = ((&v - &slow)?.sqr()? * (0.5 * self.cfg.slow_critic_reg))?;
         let critic_loss = ((td + reg)? * &weights)?.mean_all()?;
-        let mut grads = critic_loss.backward()?;
+        let mut critic_grads = critic_loss.backward()?;
         let critic_vars = self.critic_opt.vars();
-        let critic_norm = clip_grad_norm(&mut grads, &critic_vars, self.cfg.grad_clip)?;
-        self.critic_opt.step(&grads)?;
+        let critic_norm = clip_grad_norm(&mut critic_grads, &critic_vars, self.cfg.grad_clip)?;
+        // both losses and both gradients are checked before either network is stepped: a
+        // failed update leaves the actor, the critic and their optimisers as they were (the
+        // critic's loss reads nothing the actor's step changes)
+        let scalar = |t: &Tensor| -> Result<f64> {
+            Ok(t.to_dtype(DType::F64)?.mean_all()?.to_scalar::<f64>()?)
+        };
+        ensure_finite("actor_loss", scalar(&actor_loss)?)?;
+        ensure_finite("actor_grad_norm", actor_norm)?;
+        ensure_finite("critic_loss", scalar(&critic_loss)?)?;
+        ensure_finite("critic_grad_norm", critic_norm)?;
+        self.actor_opt.step(&actor_grads)?;
+        self.critic_opt.step(&critic_grads)?;
         copy_prefix(
             &self.varmap,
             "critic",
@@ -347,9 +357,6 @@ impl ActorCritic {
             self.cfg.slow_critic_fraction,
         )?;
 
-        let scalar = |t: &Tensor| -> Result<f64> {
-            Ok(t.to_dtype(DType::F64)?.mean_all()?.to_scalar::<f64>()?)
-        };
         let mut m = Metrics::new();
         m.insert("actor_loss".into(), scalar(&actor_loss)?);
         m.insert("critic_loss".into(), scalar(&critic_loss)?);

@@ -111,6 +111,7 @@ impl CheckpointStore {
         let excess = names.len().saturating_sub(self.keep);
         for n in names.into_iter().take(excess) {
             if Some(&n) != latest.as_ref() {
+                crate::fsio::crash_point();
                 let _ = std::fs::remove_dir_all(self.dir.join(n));
             }
         }

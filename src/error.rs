@@ -50,6 +50,25 @@ pub enum Error {
         /// Its value.
         value: f64,
     },
+    /// A configuration whose sizes cannot be allocated on this machine.
+    #[error("too large: {what} needs about {need} bytes, this machine has {available} available; lower the sizes")]
+    TooLarge {
+        /// What was sized.
+        what: String,
+        /// Bytes it needs (a rough bound).
+        need: u128,
+        /// Bytes available.
+        available: u128,
+    },
+
+    /// Another running process writes this run directory.
+    #[error("{path} is held by process {pid}, which is still running: one writer per run directory (stop it, or pick another --run-dir / --shard)")]
+    Locked {
+        /// The lock file.
+        path: PathBuf,
+        /// The owner's pid.
+        pid: u32,
+    },
     /// From a grounder.
     #[error(transparent)]
     Grounding(#[from] girl_grounding::GroundingError),

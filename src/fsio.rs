@@ -3,8 +3,40 @@
 use std::fs::{self, File};
 use std::io::Write;
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::OnceLock;
 
 use crate::{Error, Result};
+
+/// The fault-injection hook's variable: `GIRL_CRASH_AT=N` aborts the process (no destructors,
+/// no flushing: as a `SIGKILL` or a power cut would) at the N-th crash point, counted from 1
+/// over the whole process. The crash points are inside every [`atomic_write`] (after the
+/// temporary file is written, after it is renamed) and before every file a run deletes. The
+/// fault-injection test (`tests/faults.rs`) uses it; unset, it costs one atomic add per write.
+pub const CRASH_VAR: &str = "GIRL_CRASH_AT";
+
+/// A crash point of the fault-injection hook ([`CRASH_VAR`]).
+pub fn crash_point() {
+    static AT: OnceLock<Option<u64>> = OnceLock::new();
+    static SEEN: AtomicU64 = AtomicU64::new(0);
+    let at = AT.get_or_init(|| {
+        std::env::var(CRASH_VAR)
+            .ok()
+            .and_then(|v| v.trim().parse().ok())
+    });
+    if let Some(at) = *at {
+        if SEEN.fetch_add(1, Ordering::SeqCst) + 1 == at {
+            eprintln!("{CRASH_VAR}={at}: aborting at this crash point");
+            std::process::abort();
+        }
+    }
+}
+
+/// Removes a file the run no longer needs (a crash point first); a missing file is not an error.
+pub fn remove(path: &Path) {
+    crash_point();
+    let _ = fs::remove_file(path);
+}
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same directory is written and
 /// synced, then renamed over `path`, and the directory is synced. A crash at any point leaves
@@ -27,7 +59,9 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
         let mut f = File::create(&tmp)?;
         f.write_all(bytes)?;
         f.sync_all()?;
+        crash_point();
         fs::rename(&tmp, path)?;
+        crash_point();
         if let Ok(d) = File::open(dir) {
             let _ = d.sync_all();
         }

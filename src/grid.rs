@@ -226,13 +226,57 @@ pub fn run_cell(spec: &GridSpec, out: &Path, cell: &Cell, quiet: bool) -> Result
     Ok(result)
 }
 
-/// Runs shard `shard.0` of `shard.1` of the grid (all of it for `(0, 1)`), cell by cell.
+/// A cell that failed: its error, as `failed.json` in its run directory records it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CellFailure {
+    /// The method (preset name).
+    pub method: String,
+    /// The task id.
+    pub task: String,
+    /// The seed.
+    pub seed: u64,
+    /// The error, as displayed.
+    pub error: String,
+}
+
+/// What a shard ran: the finished cells and the failed ones.
+#[derive(Clone, Debug, Default)]
+pub struct ShardOutcome {
+    /// Every finished cell of the shard (run now or read back).
+    pub results: Vec<CellResult>,
+    /// The cells that failed, in order; the shard went on past each.
+    pub failures: Vec<CellFailure>,
+}
+
+fn failure_path(run_dir: &Path) -> PathBuf {
+    run_dir.join("failed.json")
+}
+
+/// The failures recorded under `out` for `spec`'s cells.
+pub fn failures(spec: &GridSpec, out: &Path) -> Result<Vec<CellFailure>> {
+    let mut v = Vec::new();
+    for c in spec.cells() {
+        let p = failure_path(&spec.run_dir(out, &c));
+        if p.exists() {
+            v.push(
+                serde_json::from_slice(&read(&p)?)
+                    .map_err(|e| Error::corrupt(&p, e.to_string()))?,
+            );
+        }
+    }
+    Ok(v)
+}
+
+/// Runs shard `shard.0` of `shard.1` of the grid (all of it for `(0, 1)`), cell by cell. A cell
+/// that fails is recorded as failed (`failed.json` in its run directory, with the error) and
+/// the shard goes on to the next; running the shard again retries it. A cell whose directory
+/// another process holds ([`Error::Locked`]: an overlapping shard) stops the shard at once.
 pub fn run(
     spec: &GridSpec,
     out: &Path,
     shard: (usize, usize),
     quiet: bool,
-) -> Result<Vec<CellResult>> {
+) -> Result<ShardOutcome> {
     let (i, n) = shard;
     if n == 0 || i >= n {
         return Err(TraitsError::invalid("shard", format!("{i}/{n}: need 0 ≤ i < n")).into());
@@ -245,7 +289,7 @@ pub fn run(
         .filter(|(k, _)| k % n == i)
         .map(|(_, c)| c)
         .collect();
-    let mut results = Vec::with_capacity(cells.len());
+    let mut outcome = ShardOutcome::default();
     for (k, cell) in cells.iter().enumerate() {
         if !quiet {
             eprintln!(
@@ -257,9 +301,36 @@ pub fn run(
                 cell.seed
             );
         }
-        results.push(run_cell(spec, out, cell, quiet)?);
+        let fpath = failure_path(&spec.run_dir(out, cell));
+        match run_cell(spec, out, cell, quiet) {
+            Ok(r) => {
+                if fpath.exists() {
+                    crate::fsio::remove(&fpath);
+                }
+                outcome.results.push(r);
+            }
+            Err(e @ Error::Locked { .. }) => return Err(e),
+            Err(e) => {
+                eprintln!(
+                    "cell {} on {} seed {} failed: {e}",
+                    cell.method.name(),
+                    cell.task,
+                    cell.seed
+                );
+                let f = CellFailure {
+                    method: cell.method.name().to_string(),
+                    task: cell.task.clone(),
+                    seed: cell.seed,
+                    error: e.to_string(),
+                };
+                let json =
+                    serde_json::to_vec_pretty(&f).map_err(|e| TraitsError::external("grid", e))?;
+                atomic_write(&fpath, &json)?;
+                outcome.failures.push(f);
+            }
+        }
     }
-    Ok(results)
+    Ok(outcome)
 }
 
 /// The mean return of uniform random actions over `episodes` episodes (reset seeds

@@ -14,6 +14,7 @@ pub mod episode;
 mod error;
 pub mod fsio;
 pub mod grid;
+pub mod lock;
 pub mod normalise;
 pub mod presets;
 pub mod replay;

@@ -173,7 +173,8 @@ pub struct Replay {
     saved_chunks: u64,
 }
 
-fn available_memory() -> Option<u64> {
+/// `MemAvailable` of `/proc/meminfo` in bytes (Linux; `None` elsewhere).
+pub(crate) fn available_memory() -> Option<u64> {
     let info = std::fs::read_to_string("/proc/meminfo").ok()?;
     let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
     let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;

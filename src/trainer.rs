@@ -19,6 +19,7 @@ use crate::agent::{Agent, AgentParts, AgentState};
 use crate::checkpoint::CheckpointStore;
 use crate::episode::{run_episode, PolicyMode};
 use crate::fsio::atomic_write;
+use crate::lock::RunLock;
 use crate::replay::{Batch, Replay, StepLayout};
 use crate::{Error, Result};
 
@@ -27,9 +28,9 @@ mod eval;
 mod rundir;
 
 use config::make_env;
-pub use config::{env_spec, RunConfig};
+pub use config::{env_spec, RunConfig, RESUME_SAFE};
 pub use eval::EvalReport;
-use rundir::{append_metrics, store, truncate_metrics};
+use rundir::{append_metrics, rotate_metrics, store, truncate_metrics};
 
 /// The counters and RNG streams of a run, saved with each checkpoint.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -42,6 +43,11 @@ struct LoopState {
     action_noise: NoiseState,
     sample_noise: NoiseState,
     agent: AgentState,
+    /// Rows each task's replay had pushed at this checkpoint: the position a resume loads
+    /// ([`Replay::load_at`]); empty in checkpoints written before it was recorded (their
+    /// replay's manifest is read instead).
+    #[serde(default)]
+    replay_totals: Vec<u64>,
 }
 
 /// A summary of a finished run.
@@ -72,6 +78,17 @@ pub struct Trainer {
     start_step: u64,
     last_eval: Metrics,
     show_progress: bool,
+    /// `dir/LOCK` while this trainer may write the directory; `None` when read-only.
+    lock: Option<RunLock>,
+}
+
+/// How [`Trainer::open_with`] opens a run directory.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Access {
+    /// The one writer: lock, config, replay, metrics.
+    Train,
+    /// Reads the checkpoint only; writes nothing, loads no replay.
+    ReadOnly,
 }
 
 fn layout_of(env: &dyn Env) -> StepLayout {
@@ -109,29 +126,67 @@ fn build_agent(cfg: &RunConfig, mut layout: StepLayout, tasks: usize) -> Result<
 }
 
 impl Trainer {
-    /// Opens `dir`: resumes the run saved there (its `config.json` must match `cfg` in everything
-    /// but `steps`), or starts a new one and saves `cfg`.
+    /// Opens `dir` as its one writer: resumes the run saved there (its `config.json` must match
+    /// `cfg` in everything but `steps`), or starts a new one and saves `cfg`. A directory another
+    /// running process has open is refused with [`Error::Locked`].
     pub fn open(dir: &Path, cfg: RunConfig) -> Result<Self> {
+        Self::open_with(dir, cfg, Access::Train)
+    }
+
+    /// Reopens the run saved in `dir` with its own configuration, read-only (for `girl eval`):
+    /// the newest checkpoint is loaded, nothing in the directory is written (no `config.json`,
+    /// no metrics, no lock) and the replay is not read. [`Trainer::run`] refuses such a trainer.
+    /// The directory must hold a checkpoint.
+    pub fn resume(dir: &Path) -> Result<Self> {
+        let cpath = dir.join("config.json");
+        let cfg: RunConfig = serde_json::from_slice(&crate::fsio::read(&cpath)?)
+            .map_err(|e| Error::corrupt(&cpath, e.to_string()))?;
+        if !CheckpointStore::new(dir, 2).exists() {
+            return Err(Error::corrupt(
+                dir.join("checkpoints"),
+                "no checkpoint yet: train first",
+            ));
+        }
+        Self::open_with(dir, cfg, Access::ReadOnly)
+    }
+
+    fn open_with(dir: &Path, cfg: RunConfig, access: Access) -> Result<Self> {
         cfg.validate()?;
         // a GIRL_CPU_KERNEL this CPU cannot honour stops the run before anything is written
         girl_nn::simd::kernel_choice()?;
+        let writer = access == Access::Train;
+        let lock = if writer {
+            Some(RunLock::acquire(dir)?)
+        } else {
+            None
+        };
         let cpath = dir.join("config.json");
-        let mut cfg = cfg;
         let resuming = cpath.exists();
-        if resuming {
+        if resuming && writer {
             let saved: RunConfig = serde_json::from_slice(&crate::fsio::read(&cpath)?)
                 .map_err(|e| Error::corrupt(&cpath, e.to_string()))?;
-            let mut cmp = saved.clone();
-            cmp.steps = cfg.steps;
-            if cmp != cfg {
-                return Err(Error::corrupt(&cpath, "the run directory holds a different run (config differs in more than --steps); pick another --run-dir"));
+            if let Err(diff) = cfg.check_resume(&saved) {
+                return Err(Error::corrupt(
+                    &cpath,
+                    format!(
+                        "the run directory holds a different run: {} differ{} from it (a resume may change only {}); pick another --run-dir",
+                        diff.join(", "),
+                        if diff.len() == 1 { "s" } else { "" },
+                        config::RESUME_SAFE.join(", ")
+                    ),
+                ));
             }
-            cfg = cmp;
+            let changed = cfg.differences(&saved);
+            if !changed.is_empty() {
+                eprintln!("note: resuming with new {}", changed.join(", "));
+            }
         }
-        atomic_write(
-            &cpath,
-            &serde_json::to_vec_pretty(&cfg).map_err(|e| TraitsError::external("config", e))?,
-        )?;
+        if writer {
+            atomic_write(
+                &cpath,
+                &serde_json::to_vec_pretty(&cfg).map_err(|e| TraitsError::external("config", e))?,
+            )?;
+        }
         let opts = &cfg.env_options;
         let envs = cfg
             .task_ids()?
@@ -179,24 +234,42 @@ impl Trainer {
             action_noise: Noise::new(cfg.seed ^ 0xac).state(),
             sample_noise: Noise::new(cfg.seed ^ 0x5a).state(),
             agent: agent.json_state(),
+            replay_totals: Vec::new(),
         };
+        let metrics = dir.join("metrics.jsonl");
         match store.latest::<LoopState>(&Device::Cpu)? {
             Some(ck) if resuming => {
                 agent.load_tensors(&ck.tensors)?;
                 agent.load_json_state(ck.state.agent.clone())?;
-                for t in 0..tasks {
-                    replays.push(Replay::load(
-                        &dir.join(format!("replay/task-{t}")),
-                        layout,
-                        rcfg.clone(),
-                    )?);
-                }
                 state = ck.state;
-                truncate_metrics(&dir.join("metrics.jsonl"), state.env_step)?;
+                for t in 0..tasks {
+                    if writer {
+                        replays.push(Replay::load_at(
+                            &dir.join(format!("replay/task-{t}")),
+                            layout,
+                            rcfg.clone(),
+                            state.replay_totals.get(t).copied(),
+                        )?);
+                    } else {
+                        replays.push(Replay::new(layout, rcfg.clone())?);
+                    }
+                }
+                if writer {
+                    truncate_metrics(&metrics, state.env_step)?;
+                }
             }
             _ => {
                 for _ in 0..tasks {
                     replays.push(Replay::new(layout, rcfg.clone())?);
+                }
+                if writer {
+                    // a run that stopped before its first checkpoint left nothing to resume:
+                    // its metrics are kept aside and its replay files removed
+                    rotate_metrics(&metrics)?;
+                    let rdir = dir.join("replay");
+                    if rdir.exists() {
+                        std::fs::remove_dir_all(&rdir).map_err(|e| Error::io(&rdir, e))?;
+                    }
                 }
             }
         }
@@ -217,22 +290,13 @@ impl Trainer {
             start_step,
             last_eval: Metrics::new(),
             show_progress: true,
+            lock,
         })
     }
 
-    /// Reopens the run saved in `dir` with its own configuration (for `girl eval`). The
-    /// directory must hold a checkpoint.
-    pub fn resume(dir: &Path) -> Result<Self> {
-        let cpath = dir.join("config.json");
-        let cfg: RunConfig = serde_json::from_slice(&crate::fsio::read(&cpath)?)
-            .map_err(|e| Error::corrupt(&cpath, e.to_string()))?;
-        if !CheckpointStore::new(dir, 2).exists() {
-            return Err(Error::corrupt(
-                dir.join("checkpoints"),
-                "no checkpoint yet: train first",
-            ));
-        }
-        Self::open(dir, cfg)
+    /// Whether this trainer may write its directory (not [`Trainer::resume`]'s read-only view).
+    pub fn is_writer(&self) -> bool {
+        self.lock.is_some()
     }
 
     /// Hides the progress bar (tests, batch jobs).
@@ -282,6 +346,13 @@ impl Trainer {
     /// checkpointing on schedule; returns a summary. A NaN loss stops with an error and leaves
     /// the last checkpoint as it was.
     pub fn run(&mut self) -> Result<RunSummary> {
+        if !self.is_writer() {
+            return Err(TraitsError::invalid(
+                "trainer",
+                "opened read-only (Trainer::resume, for evaluation): open it with Trainer::open to train",
+            )
+            .into());
+        }
         let bar = if self.show_progress {
             indicatif::ProgressBar::new(self.cfg.steps)
         } else {
@@ -310,10 +381,12 @@ impl Trainer {
             if self.state.env_step >= self.state.next_checkpoint
                 || self.state.env_step >= self.cfg.steps
             {
-                self.checkpoint()?;
+                // the checkpoint records the next one's step, so that a resumed run checkpoints
+                // where the uninterrupted one does
                 while self.state.next_checkpoint <= self.state.env_step {
                     self.state.next_checkpoint += self.cfg.checkpoint_every.max(1);
                 }
+                self.checkpoint()?;
             }
         }
         bar.finish_and_clear();
@@ -393,6 +466,10 @@ impl Trainer {
         Ok(outcome.ret)
     }
 
+    /// Saves the replays (new chunks and a tail named by their position), then the checkpoint
+    /// that records those positions; `LATEST` moving is the commit. Only then are the files no
+    /// position needs any more deleted. A crash anywhere leaves the previous checkpoint and
+    /// every replay file it names.
     fn checkpoint(&mut self) -> Result<()> {
         for (t, r) in self.replays.iter_mut().enumerate() {
             r.save(&self.dir.join(format!("replay/task-{t}")))?;
@@ -400,8 +477,12 @@ impl Trainer {
         self.state.action_noise = self.action_noise.state();
         self.state.sample_noise = self.sample_noise.state();
         self.state.agent = self.agent.json_state();
+        self.state.replay_totals = self.replays.iter().map(Replay::total).collect();
         self.store
             .save(self.state.env_step, &self.agent.tensors()?, &self.state)?;
+        for (t, r) in self.replays.iter().enumerate() {
+            r.prune(&self.dir.join(format!("replay/task-{t}")))?;
+        }
         Ok(())
     }
 

@@ -35,8 +35,8 @@ fn a_grid_runs_resumes_and_reports() {
     let out = tmp("tiny");
     let spec = tiny();
     // two shards, as two processes would run them
-    let a = run(&spec, &out, (0, 2), true).unwrap();
-    let b = run(&spec, &out, (1, 2), true).unwrap();
+    let a = run(&spec, &out, (0, 2), true).unwrap().results;
+    let b = run(&spec, &out, (1, 2), true).unwrap().results;
     assert_eq!(a.len() + b.len(), 4);
     for r in a.iter().chain(&b) {
         assert!(r.final_return.is_finite());
@@ -49,7 +49,7 @@ fn a_grid_runs_resumes_and_reports() {
         assert!(r.dfm.values().all(|d| d.is_finite() && *d >= 0.0));
     }
     // a second pass reads the finished cells back
-    let again = run(&spec, &out, (0, 1), true).unwrap();
+    let again = run(&spec, &out, (0, 1), true).unwrap().results;
     assert_eq!(again.len(), 4);
     for r in &again {
         let first = a
@@ -89,5 +89,29 @@ fn a_grid_runs_resumes_and_reports() {
         "the DFM-vs-horizon figure"
     );
     assert!(out.join("report/aggregates.json").exists());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// A cell that fails is recorded with its error and the shard goes on to the next cell; the
+/// failures are listed, and a later pass that succeeds clears the record.
+#[test]
+fn a_failed_cell_is_recorded_and_the_shard_goes_on() {
+    let out = tmp("failing");
+    let mut spec = tiny();
+    spec.methods = vec![Preset::Dreamer];
+    spec.seeds = vec![0];
+    // an env id that does not exist fails at the cell's open, not at the spec
+    spec.tasks = vec!["native/no-such-task".into(), "native/reacher".into()];
+    let o = run(&spec, &out, (0, 1), true).unwrap();
+    assert_eq!(o.results.len(), 1, "the shard went on past the failed cell");
+    assert_eq!(o.failures.len(), 1);
+    assert_eq!(o.failures[0].task, "native/no-such-task");
+    assert!(
+        o.failures[0].error.contains("no-such-task"),
+        "{}",
+        o.failures[0].error
+    );
+    let listed = girl::grid::failures(&spec, &out).unwrap();
+    assert_eq!(listed, o.failures);
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -129,6 +129,7 @@ fn a_saved_replay_resumes_slot_for_slot() {
             push(&mut a, g);
         }
         a.save(&dir).unwrap(); // save twice: incremental chunks
+        let first = a.clone();
         for g in n / 2..n {
             push(&mut a, g);
         }
@@ -138,6 +139,28 @@ fn a_saved_replay_resumes_slot_for_slot() {
         let sa = a.sample(5, 8, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
         let sb = b.sample(5, 8, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
         assert_eq!(sa, sb, "capacity {cap}, {n} steps");
+        // until the newer position is committed and pruned, the older one still loads as it was
+        let old = Replay::load_at(&dir, layout(), cfg(cap), Some(first.total())).unwrap();
+        assert_eq!(old.total(), first.total());
+        let (so, sf) = (
+            old.sample(5, 8, &mut ChaCha8Rng::seed_from_u64(4)).unwrap(),
+            first
+                .sample(5, 8, &mut ChaCha8Rng::seed_from_u64(4))
+                .unwrap(),
+        );
+        assert_eq!(so, sf, "capacity {cap}, the first save's position");
+        a.prune(&dir).unwrap();
+        let tails = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .starts_with("tail")
+            })
+            .count();
+        assert_eq!(tails, 1, "one tail after pruning");
         // chunks that fell out of the ring are gone
         let chunks = std::fs::read_dir(&dir)
             .unwrap()

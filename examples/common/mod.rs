@@ -6,7 +6,7 @@
 
 use std::path::PathBuf;
 
-use girl::grid::{report, run, GridReport, GridSpec};
+use girl::grid::{failures, report, run, GridReport, GridSpec};
 use girl::presets::{Preset, Size};
 use girl::traits::Error as TraitsError;
 use girl::{Error, Result};
@@ -202,6 +202,7 @@ impl GridArgs {
         } else {
             spec.save_or_check(&out)?;
         }
+        let failed = failures(&spec, &out)?;
         let bootstrap = Bootstrap {
             reps: self
                 .bootstrap_reps
@@ -213,6 +214,22 @@ impl GridArgs {
         println!("{}", r.markdown);
         for f in &r.files {
             eprintln!("wrote {}", f.display());
+        }
+        if !failed.is_empty() {
+            for f in &failed {
+                eprintln!(
+                    "FAILED: {} on {} seed {}: {}",
+                    f.method, f.task, f.seed, f.error
+                );
+            }
+            return Err(TraitsError::invalid(
+                "grid",
+                format!(
+                    "{} cell(s) failed (failed.json in each run directory); run the shard again to retry them",
+                    failed.len()
+                ),
+            )
+            .into());
         }
         Ok(r)
     }

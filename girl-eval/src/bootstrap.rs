@@ -166,7 +166,7 @@ impl Bootstrap {
         };
         let mut base = vec![0.0; k];
         stat(scores, &mut Vec::new(), &mut base);
-        let reps = replicates(scores, self.reps, self.seed, stream, k, stat);
+        let reps = replicates(scores, self.reps, self.seed, stream, k, stat)?;
         let jackknife = |j: usize| -> Vec<f64> {
             (0..scores.num_runs())
                 .map(|r| aggregates[j].compute(&scores.without_run(r)))
@@ -191,7 +191,7 @@ impl Bootstrap {
         let base = stat(scores);
         let reps = replicates(scores, self.reps, self.seed, stream, 1, |m, _, out| {
             out[0] = stat(m)
-        });
+        })?;
         let jk = || {
             (0..scores.num_runs())
                 .map(|r| stat(&scores.without_run(r)))
@@ -238,7 +238,16 @@ impl Bootstrap {
 
     /// Bootstrap replicates of a `k`-valued statistic of one method, for callers that need the
     /// whole distribution (performance profiles, custom intervals).
-    pub fn replicates<F>(&self, scores: &ScoreMatrix, stream: u64, k: usize, stat: F) -> Replicates
+    ///
+    /// # Errors
+    /// `reps × k` values that cannot be allocated.
+    pub fn replicates<F>(
+        &self,
+        scores: &ScoreMatrix,
+        stream: u64,
+        k: usize,
+        stat: F,
+    ) -> Result<Replicates>
     where
         F: Fn(&ScoreMatrix, &mut Vec<f64>, &mut [f64]) + Sync,
     {
@@ -254,6 +263,12 @@ impl Bootstrap {
         jackknife: impl FnOnce() -> Vec<f64>,
         runs: usize,
     ) -> Result<Interval> {
+        if !base.is_finite() || values.iter().any(|v| !v.is_finite()) {
+            return Err(EvalError::InvalidParameter(format!(
+                "the statistic is not finite (point estimate {base}) on finite scores: \
+                 they overflow it (rescale them, e.g. normalise)"
+            )));
+        }
         let alpha = (1.0 - self.confidence) / 2.0;
         let (p_lo, p_hi) = match self.method {
             IntervalMethod::Percentile => (alpha, 1.0 - alpha),
@@ -389,11 +404,16 @@ fn replicates<F>(
     stream: u64,
     k: usize,
     stat: F,
-) -> Replicates
+) -> Result<Replicates>
 where
     F: Fn(&ScoreMatrix, &mut Vec<f64>, &mut [f64]) + Sync,
 {
-    let mut data = vec![0.0; reps * k];
+    let len = reps.checked_mul(k).ok_or_else(|| {
+        EvalError::InvalidParameter(format!(
+            "{reps} resamples × {k} statistics do not fit in memory"
+        ))
+    })?;
+    let mut data = vec![0.0; len];
     if k > 0 {
         data.par_chunks_mut(BLOCK * k).enumerate().for_each_init(
             || (scores.clone(), Vec::new()),
@@ -406,7 +426,7 @@ where
             },
         );
     }
-    Replicates { k, data }
+    Ok(Replicates { k, data })
 }
 
 fn replicates_pair<F>(
@@ -438,6 +458,24 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Finite scores whose aggregate overflows, and a resample count whose buffer cannot be
+    /// sized, are errors, not infinite intervals or a wrapped allocation.
+    #[test]
+    fn non_finite_aggregates_and_oversized_resamples_are_errors() {
+        let m = ScoreMatrix::from_rows(&[vec![1.7e308, 1.7e308], vec![1.7e308, 1.7e308]]).unwrap();
+        let e = Bootstrap::default()
+            .aggregate(&m, Aggregate::Mean)
+            .unwrap_err();
+        assert!(e.to_string().contains("not finite"), "{e}");
+        let ok = ScoreMatrix::from_rows(&[vec![0.1, 0.2], vec![0.3, 0.4]]).unwrap();
+        let huge = Bootstrap {
+            reps: usize::MAX / 2,
+            ..Bootstrap::default()
+        };
+        let e = huge.replicates(&ok, 0, 3, |_, _, _| {}).unwrap_err();
+        assert!(e.to_string().contains("do not fit"), "{e}");
+    }
 
     #[test]
     fn percentile_matches_numpy_linear() {

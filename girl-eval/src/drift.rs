@@ -83,7 +83,7 @@ fn dfm_curve_of_matrix(
         for (t, o) in out.iter_mut().enumerate() {
             *o = mean_of(r.task(t));
         }
-    });
+    })?;
     (0..k)
         .map(|h| {
             let base = mean_of(m.task(h));

@@ -98,7 +98,7 @@ pub fn performance_profile(
     profile_values(scores, taus, kind, &mut Vec::new(), &mut values);
     let reps = bootstrap.replicates(scores, stream, k, |m, scratch, out| {
         profile_values(m, taus, kind, scratch, out)
-    });
+    })?;
     let alpha = (1.0 - bootstrap.confidence) / 2.0;
     let (mut lo, mut hi) = (Vec::with_capacity(k), Vec::with_capacity(k));
     for j in 0..k {

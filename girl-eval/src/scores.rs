@@ -236,6 +236,39 @@ enum RawScore {
     Null(()),
 }
 
+/// A JSON object read in order, with a duplicate key an error (serde's maps keep the last
+/// value silently, which would drop a method's or a task's scores without a word).
+struct Unique<V>(Vec<(String, V)>);
+
+impl<'de, V: Deserialize<'de>> Deserialize<'de> for Unique<V> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct Visit<V>(std::marker::PhantomData<V>);
+        impl<'de, V: Deserialize<'de>> serde::de::Visitor<'de> for Visit<V> {
+            type Value = Unique<V>;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a JSON object")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> std::result::Result<Unique<V>, A::Error> {
+                let mut out: Vec<(String, V)> = Vec::new();
+                let mut seen = std::collections::BTreeSet::new();
+                while let Some((k, v)) = map.next_entry::<String, V>()? {
+                    if !seen.insert(k.clone()) {
+                        return Err(serde::de::Error::custom(format!(
+                            "duplicate key `{k}` (each method and each task may appear once)"
+                        )));
+                    }
+                    out.push((k, v));
+                }
+                Ok(Unique(out))
+            }
+        }
+        d.deserialize_map(Visit(std::marker::PhantomData))
+    }
+}
+
 /// A marker that stands in for the non-standard JSON tokens `NaN`, `Infinity`, `-Infinity`
 /// (which Python's `json` writes) so that they reach validation as named errors.
 const NONFINITE_MARK: &str = "\u{1}nonfinite:";
@@ -254,16 +287,19 @@ impl ScoreSet {
     /// Parses `SCORES.json`.
     ///
     /// # Errors
-    /// Malformed JSON, no methods, a method without tasks, an empty task, a NaN/infinite
-    /// score (also written as Python's `NaN`/`Infinity` tokens or `null`), ragged run counts.
+    /// Malformed JSON, a method or a task that appears twice, no methods, a method without
+    /// tasks, an empty task, a NaN/infinite score (also written as Python's `NaN`/`Infinity`
+    /// tokens or `null`), ragged run counts.
     pub fn from_json_str(text: &str) -> Result<Self> {
         let text = mark_nonfinite_tokens(text);
-        let raw: BTreeMap<String, BTreeMap<String, Vec<RawScore>>> = serde_json::from_str(&text)?;
-        if raw.is_empty() {
+        let raw: Unique<Unique<Vec<RawScore>>> = serde_json::from_str(&text)?;
+        if raw.0.is_empty() {
             return Err(EvalError::NoMethods);
         }
         let mut set = ScoreSet::new();
-        for (method, tasks) in raw {
+        for (method, Unique(mut tasks)) in raw.0 {
+            // tasks in name order, as every method's matrix lists them
+            tasks.sort_by(|a, b| a.0.cmp(&b.0));
             if tasks.is_empty() {
                 return Err(EvalError::NoTasks { method });
             }
@@ -438,6 +474,21 @@ mod tests {
             set.method_names(),
             vec!["NaN-method \"Infinity\"".to_string()]
         );
+    }
+
+    #[test]
+    fn duplicate_methods_and_tasks_are_errors() {
+        let dup_method = r#"{"A": {"t": [1.0]}, "A": {"t": [2.0]}}"#;
+        let e = ScoreSet::from_json_str(dup_method).unwrap_err().to_string();
+        assert!(e.contains("duplicate key `A`"), "{e}");
+        let dup_task = r#"{"A": {"t": [1.0], "u": [1.0], "t": [3.0]}}"#;
+        let e = ScoreSet::from_json_str(dup_task).unwrap_err().to_string();
+        assert!(e.contains("duplicate key `t`"), "{e}");
+        let ok = ScoreSet::from_json_str(
+            r#"{"B": {"u": [2.0], "t": [1.0]}, "A": {"t": [0.5], "u": [1.0]}}"#,
+        )
+        .unwrap();
+        assert_eq!(ok.method_names(), vec!["A".to_string(), "B".to_string()]);
     }
 
     #[test]

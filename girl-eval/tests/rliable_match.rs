@@ -120,11 +120,13 @@ fn run_case(name: &str) {
             seed: 5,
             ..Bootstrap::default()
         };
-        let reps = bs.replicates(m, 1, aggs.len(), |r, _, out| {
-            for (o, a) in out.iter_mut().zip(&aggs) {
-                *o = a.compute(r);
-            }
-        });
+        let reps = bs
+            .replicates(m, 1, aggs.len(), |r, _, out| {
+                for (o, a) in out.iter_mut().zip(&aggs) {
+                    *o = a.compute(r);
+                }
+            })
+            .unwrap();
         let ours_pct = bs.aggregates(m, &aggs, 1).unwrap();
         let ours_bca = Bootstrap {
             method: IntervalMethod::Bca,
@@ -261,15 +263,17 @@ fn run_case(name: &str) {
                 close(p.values[i], rl["values"][i].as_f64().unwrap(), 1e-9, &what);
             }
             // Bands: rliable's ends at levels 0.025 / 0.975 of our replicates at each τ.
-            let reps = bs.replicates(x, 0, taus.len(), |m, _, out| {
-                let vals: Vec<f64> = match kind {
-                    ProfileKind::Runs => m.values().to_vec(),
-                    ProfileKind::TaskMeans => m.task_means(),
-                };
-                for (o, t) in out.iter_mut().zip(&taus) {
-                    *o = vals.iter().filter(|&&v| v > *t).count() as f64 / vals.len() as f64;
-                }
-            });
+            let reps = bs
+                .replicates(x, 0, taus.len(), |m, _, out| {
+                    let vals: Vec<f64> = match kind {
+                        ProfileKind::Runs => m.values().to_vec(),
+                        ProfileKind::TaskMeans => m.task_means(),
+                    };
+                    for (o, t) in out.iter_mut().zip(&taus) {
+                        *o = vals.iter().filter(|&&v| v > *t).count() as f64 / vals.len() as f64;
+                    }
+                })
+                .unwrap();
             for (i, tau) in taus.iter().enumerate() {
                 let col = sorted(reps.column(i));
                 close(

@@ -14,6 +14,136 @@ use candle_core::{CpuStorage, CustomOp2, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
 use crate::cpu::{data, slice};
+use crate::simd_fn;
+
+/// `kt` `[dh, W]` ← the `dh` columns at `col` of the `W` rows of `x` `[W, 3d]` (a head's keys or
+/// values, transposed so that the loops over positions run over contiguous memory).
+fn transpose_head(x: &[f32], w: usize, d: usize, col: usize, dh: usize, kt: &mut [f32]) {
+    for j in 0..w {
+        let row = &x[j * 3 * d + col..][..dh];
+        for (c, &v) in row.iter().enumerate() {
+            kt[c * w + j] = v;
+        }
+    }
+}
+
+/// `p` `[W, W]` ← the attention weights of the head whose queries start at column `qo` of `x`
+/// and whose keys are `kt` `[dh, W]`: `softmax(q kᵀ · scale + bias)` per row. Each score sums
+/// over the head's columns in order, as the reference's matmul does.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn probs(
+    x: &[f32],
+    bias: &[f32],
+    kt: &[f32],
+    w: usize,
+    d: usize,
+    qo: usize,
+    dh: usize,
+    scale: f32,
+    p: &mut [f32],
+) {
+    for i in 0..w {
+        let q = &x[i * 3 * d + qo..][..dh];
+        let row = &mut p[i * w..(i + 1) * w];
+        row.fill(0.0);
+        for (c, &qc) in q.iter().enumerate() {
+            let k = &kt[c * w..(c + 1) * w];
+            row.iter_mut().zip(k).for_each(|(s, &kc)| *s += qc * kc);
+        }
+        let mut max = f32::NEG_INFINITY;
+        for (s, &b) in row.iter_mut().zip(bias) {
+            *s = *s * scale + b;
+            max = max.max(*s);
+        }
+        let mut total = 0.0f32;
+        for s in row.iter_mut() {
+            *s = (*s - max).exp();
+            total += *s;
+        }
+        let inv = 1.0 / total;
+        row.iter_mut().for_each(|s| *s *= inv);
+    }
+}
+
+simd_fn! {
+    /// The forward pass of one sequence: `o` `[W, d]` from `x` `[W, 3d]` and its key bias
+    /// `[W]`; `scratch` holds `W² + dh·W` floats.
+    fn seq_fwd(heads: usize, x: &[f32], bias: &[f32], w: usize, o: &mut [f32], scratch: &mut [f32]) {
+        let d = o.len() / w;
+        let dh = d / heads;
+        let scale = 1.0 / (dh as f32).sqrt();
+        let (p, kt) = scratch.split_at_mut(w * w);
+        for h in 0..heads {
+            transpose_head(x, w, d, d + h * dh, dh, kt);
+            probs(x, bias, kt, w, d, h * dh, dh, scale, p);
+            for i in 0..w {
+                let oi = &mut o[i * d + h * dh..][..dh];
+                for j in 0..w {
+                    let v = &x[j * 3 * d + 2 * d + h * dh..][..dh];
+                    let pij = p[i * w + j];
+                    oi.iter_mut().zip(v).for_each(|(a, b)| *a += pij * b);
+                }
+            }
+        }
+    }
+}
+
+simd_fn! {
+    /// The backward pass of one sequence: `dx` `[W, 3d]` (zeroed) from `x`, the bias and the
+    /// output gradient `go` `[W, d]`; `scratch` holds `2·W² + 2·dh·W` floats.
+    fn seq_bwd(heads: usize, x: &[f32], bias: &[f32], go: &[f32], w: usize, dx: &mut [f32], scratch: &mut [f32]) {
+        let d = go.len() / w;
+        let dh = d / heads;
+        let scale = 1.0 / (dh as f32).sqrt();
+        let (p, rest) = scratch.split_at_mut(w * w);
+        let (ds, rest) = rest.split_at_mut(w * w);
+        let (kt, vt) = rest.split_at_mut(dh * w);
+        for h in 0..heads {
+            let (qo, ko, vo) = (h * dh, d + h * dh, 2 * d + h * dh);
+            transpose_head(x, w, d, ko, dh, kt);
+            transpose_head(x, w, d, vo, dh, vt);
+            probs(x, bias, kt, w, d, qo, dh, scale, p);
+            // dP = dO vᵀ, dS = P ⊙ (dP − Σ_j dP ⊙ P), dv = Pᵀ dO
+            for i in 0..w {
+                let gi = &go[i * d + h * dh..][..dh];
+                let dp = &mut ds[i * w..(i + 1) * w];
+                dp.fill(0.0);
+                for (c, &g) in gi.iter().enumerate() {
+                    let v = &vt[c * w..(c + 1) * w];
+                    dp.iter_mut().zip(v).for_each(|(s, &vc)| *s += g * vc);
+                }
+                let pi = &p[i * w..(i + 1) * w];
+                let mut dot = 0.0f32;
+                for (j, (&dpj, &pij)) in dp.iter().zip(pi).enumerate() {
+                    dot += dpj * pij;
+                    let dv = &mut dx[j * 3 * d + vo..][..dh];
+                    dv.iter_mut().zip(gi).for_each(|(a, b)| *a += pij * b);
+                }
+                dp.iter_mut()
+                    .zip(pi)
+                    .for_each(|(s, &pij)| *s = pij * (*s - dot) * scale);
+            }
+            // dq = dS k, dk = dSᵀ q, each row summed over the other index in order
+            for i in 0..w {
+                let dq = &mut dx[i * 3 * d + qo..][..dh];
+                for j in 0..w {
+                    let s = ds[i * w + j];
+                    let k = &x[j * 3 * d + ko..][..dh];
+                    dq.iter_mut().zip(k).for_each(|(a, &b)| *a += s * b);
+                }
+            }
+            for j in 0..w {
+                let dk = &mut dx[j * 3 * d + ko..][..dh];
+                for i in 0..w {
+                    let s = ds[i * w + j];
+                    let q = &x[i * 3 * d + qo..][..dh];
+                    dk.iter_mut().zip(q).for_each(|(a, &b)| *a += s * b);
+                }
+            }
+        }
+    }
+}
 
 /// The fused attention of `heads` heads.
 #[derive(Clone, Copy, Debug)]
@@ -38,30 +168,6 @@ impl Attention {
         }
         Ok((n, w, d))
     }
-
-    /// The attention weights `P` `[W, W]` of head `h` of one sequence (`qkv` its `[W, 3d]`).
-    fn probs(&self, qkv: &[f32], bias: &[f32], w: usize, d: usize, h: usize, p: &mut [f32]) {
-        let dh = d / self.heads;
-        let scale = 1.0 / (dh as f32).sqrt();
-        for i in 0..w {
-            let q = &qkv[i * 3 * d + h * dh..][..dh];
-            let row = &mut p[i * w..(i + 1) * w];
-            let mut max = f32::NEG_INFINITY;
-            for (j, s) in row.iter_mut().enumerate() {
-                let k = &qkv[j * 3 * d + d + h * dh..][..dh];
-                let dot: f32 = q.iter().zip(k).map(|(a, b)| a * b).sum();
-                *s = dot * scale + bias[j];
-                max = max.max(*s);
-            }
-            let mut total = 0.0f32;
-            for s in row.iter_mut() {
-                *s = (*s - max).exp();
-                total += *s;
-            }
-            let inv = 1.0 / total;
-            row.iter_mut().for_each(|s| *s *= inv);
-        }
-    }
 }
 
 impl CustomOp2 for Attention {
@@ -80,23 +186,14 @@ impl CustomOp2 for Attention {
         let qkv = slice(s1, l1, "attention qkv", n * w * 3 * d)?;
         let bias = slice(s2, l2, "attention bias", n * w)?;
         let dh = d / self.heads;
+        let heads = self.heads;
         let mut out = vec![0.0f32; n * w * d];
         out.par_chunks_mut(w * d)
             .zip(qkv.par_chunks(w * 3 * d).zip(bias.par_chunks(w)))
-            .for_each(|(o, (x, b))| {
-                let mut p = vec![0.0f32; w * w];
-                for h in 0..self.heads {
-                    self.probs(x, b, w, d, h, &mut p);
-                    for i in 0..w {
-                        let oi = &mut o[i * d + h * dh..][..dh];
-                        for j in 0..w {
-                            let v = &x[j * 3 * d + 2 * d + h * dh..][..dh];
-                            let pij = p[i * w + j];
-                            oi.iter_mut().zip(v).for_each(|(a, b)| *a += pij * b);
-                        }
-                    }
-                }
-            });
+            .for_each_init(
+                || vec![0.0f32; w * w + dh * w],
+                |scratch, (o, (x, b))| seq_fwd(heads, x, b, w, o, scratch),
+            );
         Ok((CpuStorage::F32(out), Shape::from((n, w, d))))
     }
 
@@ -113,54 +210,20 @@ impl CustomOp2 for Attention {
         let (n, w, three_d) = qkv.dims3()?;
         let d = three_d / 3;
         let dh = d / self.heads;
-        let scale = 1.0 / (dh as f32).sqrt();
         let (x_d, b_d, g_d) = (data(qkv)?, data(bias)?, data(grad)?);
         let (xs, bs, g) = (x_d.as_slice(), b_d.as_slice(), g_d.as_slice());
         if xs.len() != n * w * 3 * d || bs.len() != n * w || g.len() != n * w * d {
             candle_core::bail!("attention: backward got tensors of the wrong size")
         }
+        let heads = self.heads;
         let mut dx = vec![0.0f32; n * w * 3 * d];
         dx.par_chunks_mut(w * 3 * d)
             .zip(xs.par_chunks(w * 3 * d))
             .zip(bs.par_chunks(w).zip(g.par_chunks(w * d)))
-            .for_each(|((dxs, x), (b, go))| {
-                let mut p = vec![0.0f32; w * w];
-                let mut ds = vec![0.0f32; w * w];
-                for h in 0..self.heads {
-                    self.probs(x, b, w, d, h, &mut p);
-                    let (qo, ko, vo) = (h * dh, d + h * dh, 2 * d + h * dh);
-                    // dP = dO vᵀ, dS = P ⊙ (dP − Σ_j dP ⊙ P), dv = Pᵀ dO
-                    for i in 0..w {
-                        let gi = &go[i * d + h * dh..][..dh];
-                        let mut dot = 0.0f32;
-                        for j in 0..w {
-                            let v = &x[j * 3 * d + vo..][..dh];
-                            let dp: f32 = gi.iter().zip(v).map(|(a, b)| a * b).sum();
-                            ds[i * w + j] = dp;
-                            dot += dp * p[i * w + j];
-                            let pij = p[i * w + j];
-                            let dv = &mut dxs[j * 3 * d + vo..][..dh];
-                            dv.iter_mut().zip(gi).for_each(|(a, b)| *a += pij * b);
-                        }
-                        for j in 0..w {
-                            ds[i * w + j] = p[i * w + j] * (ds[i * w + j] - dot) * scale;
-                        }
-                    }
-                    // dq = dS k, dk = dSᵀ q
-                    for i in 0..w {
-                        for j in 0..w {
-                            let s = ds[i * w + j];
-                            if s == 0.0 {
-                                continue;
-                            }
-                            for c in 0..dh {
-                                dxs[i * 3 * d + qo + c] += s * x[j * 3 * d + ko + c];
-                                dxs[j * 3 * d + ko + c] += s * x[i * 3 * d + qo + c];
-                            }
-                        }
-                    }
-                }
-            });
+            .for_each_init(
+                || vec![0.0f32; 2 * w * w + 2 * dh * w],
+                |scratch, ((dxs, x), (b, go))| seq_bwd(heads, x, b, go, w, dxs, scratch),
+            );
         drop((x_d, b_d, g_d));
         Ok((
             Some(Tensor::from_vec(dx, (n, w, 3 * d), qkv.device())?),

@@ -39,24 +39,34 @@ impl Kernel {
         }
     }
 
+    /// The CPU features a variant's code enables (`#[target_feature(enable = ...)]` of
+    /// [`simd_fn!`](crate::simd_fn) and the packed GEMM): every one must be present to run it.
+    pub fn needs(self) -> &'static [Feature] {
+        match self {
+            Kernel::Scalar => &[],
+            Kernel::Avx2 => &[Feature::Avx2, Feature::Fma],
+            Kernel::Avx512 => &[Feature::Avx512f, Feature::Avx2, Feature::Fma],
+        }
+    }
+
+    /// Whether a CPU with `features` can run the variant.
+    pub fn supported_by(self, features: CpuFeatures) -> bool {
+        self.needs().iter().all(|&f| features.has(f))
+    }
+
+    /// The widest variant a CPU with `features` can run: pure, so every combination is
+    /// unit-tested, not only this machine's.
+    pub fn choose(features: CpuFeatures) -> Kernel {
+        Self::ALL
+            .into_iter()
+            .rev()
+            .find(|k| k.supported_by(features))
+            .unwrap_or(Kernel::Scalar)
+    }
+
     /// Whether this CPU can run the variant.
     pub fn supported(self) -> bool {
-        match self {
-            Kernel::Scalar => true,
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 => {
-                std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-            }
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Avx512 => {
-                std::arch::is_x86_feature_detected!("avx512f")
-                    && std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-            }
-            #[cfg(not(target_arch = "x86_64"))]
-            Kernel::Avx2 | Kernel::Avx512 => false,
-        }
+        self.supported_by(CpuFeatures::detect())
     }
 
     /// The variants this CPU can run, narrowest first.
@@ -66,11 +76,7 @@ impl Kernel {
 
     /// The widest variant this CPU can run.
     pub fn detected() -> Kernel {
-        Self::ALL
-            .into_iter()
-            .rev()
-            .find(|k| k.supported())
-            .unwrap_or(Kernel::Scalar)
+        Self::choose(CpuFeatures::detect())
     }
 
     /// The variant a `GIRL_CPU_KERNEL` value asks for: an error if the name is unknown or the
@@ -98,6 +104,54 @@ impl Kernel {
             ));
         }
         Ok(k)
+    }
+}
+
+/// A CPU feature a kernel variant enables.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Feature {
+    /// AVX-512 Foundation.
+    Avx512f,
+    /// AVX2.
+    Avx2,
+    /// Fused multiply-add (FMA3).
+    Fma,
+}
+
+/// The features of a CPU that the kernel variants need ([`CpuFeatures::detect`] reads this
+/// one's).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct CpuFeatures {
+    /// AVX-512F.
+    pub avx512f: bool,
+    /// AVX2.
+    pub avx2: bool,
+    /// FMA3.
+    pub fma: bool,
+}
+
+impl CpuFeatures {
+    /// This CPU's features (none off x86-64).
+    pub fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            Self {
+                avx512f: std::arch::is_x86_feature_detected!("avx512f"),
+                avx2: std::arch::is_x86_feature_detected!("avx2"),
+                fma: std::arch::is_x86_feature_detected!("fma"),
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        Self::default()
+    }
+
+    /// Whether the feature is present.
+    pub fn has(self, f: Feature) -> bool {
+        match f {
+            Feature::Avx512f => self.avx512f,
+            Feature::Avx2 => self.avx2,
+            Feature::Fma => self.fma,
+        }
     }
 }
 
@@ -290,6 +344,36 @@ mod tests {
                 assert_eq!(k.name(), v.trim().to_ascii_lowercase());
             }
         }
+    }
+
+    /// The choice is the widest variant whose every feature is present, for every combination
+    /// of the three features (a CPU with AVX-512F but no FMA gets no AVX-512 code, and so on).
+    #[test]
+    fn choose_checks_every_feature_a_variant_enables() {
+        use super::{CpuFeatures, Kernel};
+        for bits in 0..8u8 {
+            let f = CpuFeatures {
+                avx512f: bits & 1 != 0,
+                avx2: bits & 2 != 0,
+                fma: bits & 4 != 0,
+            };
+            let want = if f.avx512f && f.avx2 && f.fma {
+                Kernel::Avx512
+            } else if f.avx2 && f.fma {
+                Kernel::Avx2
+            } else {
+                Kernel::Scalar
+            };
+            assert_eq!(Kernel::choose(f), want, "{f:?}");
+            for k in Kernel::ALL {
+                assert_eq!(k.supported_by(f), k <= want, "{k} {f:?}");
+            }
+        }
+        // the variants' `#[target_feature]` lists are the ones `needs` checks
+        let src = include_str!("simd.rs");
+        assert!(src.contains(concat!("enable = \"", "avx512f,avx2,fma\"")));
+        assert!(src.contains(concat!("enable = \"", "avx2,fma\"")));
+        assert_eq!(Kernel::detected(), Kernel::choose(CpuFeatures::detect()));
     }
 
     /// A `simd_fn!` function runs (on whichever variant this process runs) and computes its body.

@@ -5,7 +5,7 @@
 use candle_core::{Tensor, D};
 use girl_traits::{DiagGaussian, Prior};
 
-use crate::error::{shape, Result};
+use crate::error::{invalid, shape, Result};
 use crate::model::std_from_raw;
 use crate::params::PriorParams;
 use crate::RssmConfig;
@@ -97,6 +97,77 @@ impl EnsemblePrior {
         Ok(DiagGaussian::new(mean, std)?)
     }
 
+    /// Row i's member `pick[i]` alone at `h` `[N, deter]` and `c'` `[N, cond_dim]`: its mean and
+    /// std `[N, stoch]`, the values of [`EnsemblePrior::members_at`] at `(pick[i], i)` (to float
+    /// rounding). The rows are grouped by member and each group runs through its own head, so a
+    /// backward pass through the result touches one head per row, not K: imagination draws its
+    /// latent this way and reads the K members for EIG without a graph.
+    pub fn chosen(&self, h: &Tensor, c: &Tensor, pick: &[usize]) -> Result<(Tensor, Tensor)> {
+        let cfg = &self.cfg;
+        let (k, hid, d, dg) = (cfg.ensemble, cfg.hidden, cfg.stoch, cfg.d_g);
+        let n = h.dim(0)?;
+        if pick.len() != n || c.dim(0)? != n {
+            return Err(shape(
+                "chosen members: h, c and pick",
+                format!("{n} rows each"),
+                (h.dims(), c.dims(), pick.len()),
+            ));
+        }
+        if let Some(&bad) = pick.iter().find(|&&j| j >= k) {
+            return Err(invalid(
+                "chosen member",
+                format!("member {bad} of an ensemble of {k}"),
+            ));
+        }
+        let p = &self.params;
+        let dev = h.device();
+        let head = |j: usize, h: &Tensor, c: &Tensor| -> Result<(Tensor, Tensor)> {
+            let narrow =
+                |l: &girl_nn::Linear, at: usize, width: usize| -> Result<girl_nn::Linear> {
+                    Ok(girl_nn::Linear::new(
+                        l.w.narrow(1, at, width)?.contiguous()?,
+                        l.b.as_ref()
+                            .map(|b| b.narrow(0, at, width).and_then(|b| b.contiguous()))
+                            .transpose()?,
+                    )?)
+                };
+            let hidden = narrow(&p.base1, j * hid, hid)?.fwd_act(h, DenseAct::Elu)?;
+            let raw = hidden
+                .matmul(&p.base2_w.get(j)?)?
+                .broadcast_add(&p.base2_b.get(j)?)?; // [n, 2d]
+            let gate = narrow(&p.gate_c, j * dg, dg)?.fwd_act(c, DenseAct::Sigmoid)?;
+            let mean = (raw.narrow(D::Minus1, 0, d)? + gate.matmul(&p.gate_g.get(j)?)?)?;
+            let std = std_from_raw(&raw.narrow(D::Minus1, d, d)?, cfg.min_std)?;
+            Ok((mean, std))
+        };
+        if pick.iter().all(|&j| j == pick[0]) {
+            return head(pick[0], h, c);
+        }
+        let (mut means, mut stds, mut order) = (vec![], vec![], Vec::with_capacity(n));
+        for j in 0..k {
+            let rows: Vec<u32> = (0..n as u32).filter(|&i| pick[i as usize] == j).collect();
+            if rows.is_empty() {
+                continue;
+            }
+            order.extend_from_slice(&rows);
+            let len = rows.len();
+            let idx = Tensor::from_vec(rows, len, dev)?;
+            let (m, s) = head(j, &h.index_select(&idx, 0)?, &c.index_select(&idx, 0)?)?;
+            means.push(m);
+            stds.push(s);
+        }
+        // row i of the result is row `back[i]` of the grouped rows
+        let mut back = vec![0u32; n];
+        for (at, &i) in order.iter().enumerate() {
+            back[i as usize] = at as u32;
+        }
+        let back = Tensor::from_vec(back, n, dev)?;
+        Ok((
+            Tensor::cat(&means, 0)?.index_select(&back, 0)?,
+            Tensor::cat(&stds, 0)?.index_select(&back, 0)?,
+        ))
+    }
+
     /// The matmul FLOPs of one evaluation at N positions.
     pub fn flops(&self, n: usize) -> f64 {
         let c = &self.cfg;
@@ -126,7 +197,7 @@ impl Prior for EnsemblePrior {
 
 #[cfg(test)]
 mod tests {
-    use candle_core::{DType, Device, Var};
+    use candle_core::{DType, Device, Tensor, Var};
     use girl_traits::Noise;
 
     use crate::{ObsConfig, Rssm, RssmConfig};
@@ -188,6 +259,71 @@ mod tests {
         }
         eprintln!(
             "prior heads parity [{}]: outputs {out:.1e} (< 1e-5), gradients {worst:.1e} (< 1e-4)",
+            girl_nn::simd::kernel()
+        );
+    }
+
+    /// Each row's chosen member alone gives the values and gradients of the masked mixture over
+    /// all K members (the draw imagination made before `chosen`).
+    #[test]
+    fn chosen_members_match_the_masked_ensemble() {
+        let dev = Device::Cpu;
+        let mut cfg = RssmConfig::small(ObsConfig::state(3), 2);
+        cfg.ensemble = 4;
+        let model = Rssm::new(cfg.clone(), &dev, 5).unwrap();
+        let mut noise = Noise::new(6);
+        let (n, k, d) = (41, cfg.ensemble, cfg.stoch);
+        let h = Var::from_tensor(&noise.randn((n, cfg.deter), DType::F32, &dev).unwrap()).unwrap();
+        let c =
+            Var::from_tensor(&noise.randn((n, cfg.cond_dim()), DType::F32, &dev).unwrap()).unwrap();
+        let rm = noise.randn((n, d), DType::F32, &dev).unwrap();
+        let rs = noise.randn((n, d), DType::F32, &dev).unwrap();
+        let pick: Vec<usize> = (0..n).map(|i| (i * 7 + i / 3) % k).collect();
+        assert!((0..k).all(|j| pick.contains(&j)));
+        let prior = model.prior();
+        let loss = |m: &Tensor, s: &Tensor| {
+            ((m * &rm).unwrap().sum_all().unwrap() + (s * &rs).unwrap().sum_all().unwrap()).unwrap()
+        };
+        let (cm, cs) = prior.chosen(h.as_tensor(), c.as_tensor(), &pick).unwrap();
+        let gc = loss(&cm, &cs).backward().unwrap();
+        let mut mask = vec![0f32; k * n];
+        for (i, &j) in pick.iter().enumerate() {
+            mask[j * n + i] = 1.0;
+        }
+        let mask = Tensor::from_vec(mask, (k, n, 1), &dev).unwrap();
+        let all = prior.members_at(h.as_tensor(), c.as_tensor()).unwrap();
+        let mm = all.mean().broadcast_mul(&mask).unwrap().sum(0).unwrap();
+        let ms = all.std().broadcast_mul(&mask).unwrap().sum(0).unwrap();
+        let gm = loss(&mm, &ms).backward().unwrap();
+        let out = max_rel(&cm, &mm).max(max_rel(&cs, &ms));
+        assert!(out < 1e-5, "outputs differ: {out}");
+        let mut worst = 0.0f32;
+        let vars = model.vars();
+        let tracked = vars
+            .iter()
+            .filter(|(n, _)| n.starts_with("prior."))
+            .map(|(_, v)| v);
+        for v in tracked.chain([&h, &c]) {
+            let e = max_rel(
+                gc.get(v.as_tensor()).unwrap(),
+                gm.get(v.as_tensor()).unwrap(),
+            );
+            worst = worst.max(e);
+            assert!(e < 1e-4, "gradient differs: {e}");
+        }
+        // one member for every row: the one-group path
+        let (om, _) = prior
+            .chosen(h.as_tensor(), c.as_tensor(), &vec![2; n])
+            .unwrap();
+        assert!(max_rel(&om, &all.mean().get(2).unwrap()) < 1e-5);
+        assert!(prior
+            .chosen(h.as_tensor(), c.as_tensor(), &vec![k; n])
+            .is_err());
+        assert!(prior
+            .chosen(h.as_tensor(), c.as_tensor(), &pick[1..])
+            .is_err());
+        eprintln!(
+            "chosen members parity [{}]: outputs {out:.1e} (< 1e-5), gradients {worst:.1e} (< 1e-4)",
             girl_nn::simd::kernel()
         );
     }

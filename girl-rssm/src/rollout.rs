@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{invalid, shape, Result};
 use crate::model::{LatentState, Posterior, Rssm, SequenceBatch};
+use crate::prior::EnsemblePrior;
 use crate::MemberChoice;
 
 /// An imagined rollout of N trajectories for H steps.
@@ -21,7 +22,8 @@ pub struct Imagined {
     pub actions: Tensor,
     /// `ĉ_τ = Ψ(h_τ)` for τ = 1..H, `[H, N, d_g]`.
     pub c_hat: Tensor,
-    /// The K prior members at τ = 1..H, `[K, H, N, stoch]` (EIG as an intrinsic reward reads them).
+    /// The K prior members at τ = 1..H, `[K, H, N, stoch]` (EIG as an intrinsic reward reads
+    /// them); they carry no gradient.
     pub members: DiagGaussian,
 }
 
@@ -85,6 +87,43 @@ impl Rssm {
         Ok((mean + (std * eps)?)?)
     }
 
+    /// One imagined latent at `h` and `c'`, drawn as [`Rssm::sample_members`] draws it (the same
+    /// noise), and the K members there without a graph. With a drawn or fixed member only that
+    /// member's head is in the latent's graph ([`EnsemblePrior::chosen`]), so the actor's
+    /// backward pass through imagination runs one head per trajectory instead of K; the
+    /// moment-matched Gaussian needs all K in the graph.
+    fn imagine_draw(
+        &self,
+        prior: &EnsemblePrior,
+        h: &Tensor,
+        cond: &Tensor,
+        noise: &mut Noise,
+    ) -> Result<(Tensor, DiagGaussian)> {
+        let pick = match self.cfg.imagine_member {
+            // one member, or a Gaussian of all K: the members' graph is the latent's
+            _ if self.cfg.ensemble == 1 => {
+                let members = prior.members_at(h, cond)?;
+                let z = self.sample_members(&members, noise)?;
+                return Ok((z, members.detach()));
+            }
+            MemberChoice::MomentMatched => {
+                let members = prior.members_at(h, cond)?;
+                let z = self.sample_members(&members, noise)?;
+                return Ok((z, members.detach()));
+            }
+            choice => choice,
+        };
+        let members = prior.members_at(&h.detach(), &cond.detach())?;
+        let (k, n, d) = members.mean().dims3()?;
+        let eps = noise.randn((n, d), DType::F32, &self.device)?;
+        let pick: Vec<usize> = match pick {
+            MemberChoice::Member { k: j } => vec![j; n],
+            _ => (0..n).map(|_| noise.rng().random_range(0..k)).collect(),
+        };
+        let (mean, std) = prior.chosen(h, cond, &pick)?;
+        Ok(((mean + (std * eps)?)?, members))
+    }
+
     /// Imagines `horizon` steps from `start` under `policy` (features `[N, deter + stoch]` →
     /// actions `[N, A]`), with `ĉ = Ψ(h)` in place of the grounding and, with a task embedding,
     /// each trajectory's task `tasks[i]`. Gradients flow through the model's weights; call it on
@@ -130,8 +169,8 @@ impl Rssm {
             }
             let h = self.gru_step(&state.h, &state.z, &a)?;
             let c_hat = self.semantic(&h)?;
-            let members = prior.members_at(&h, &self.condition(&c_hat, tasks)?)?;
-            let z = self.sample_members(&members, noise)?;
+            let (z, members) =
+                self.imagine_draw(&prior, &h, &self.condition(&c_hat, tasks)?, noise)?;
             hs.push(h.clone());
             zs.push(z.clone());
             acts.push(a);

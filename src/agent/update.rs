@@ -103,6 +103,14 @@ impl Agent {
         let mut grads = total.backward()?;
         let wm_vars = self.wm_opt.vars();
         let grad_norm = clip_grad_norm(&mut grads, &wm_vars, self.cfg.wm_grad_clip)?;
+        // a non-finite gradient stops the update before the world model, the grounder or the
+        // trust region is stepped
+        if !grad_norm.is_finite() {
+            return Err(Error::NonFiniteLoss {
+                what: "world-model gradient norm".into(),
+                value: grad_norm,
+            });
+        }
         self.wm_opt.step(&grads)?;
         if let Some(t) = self.grounder.training_mut() {
             t.step_own(&grads)?;

@@ -1,6 +1,10 @@
 //! The replay on disk: a directory of safetensors chunks of `chunk_steps` rows each, written
-//! atomically as they fill, and `manifest.json` (layout, capacity, chunk size, rows pushed).
-//! Loading rebuilds the ring slot for slot.
+//! atomically as they fill and never changed after, the partial last chunk as a tail named by
+//! the rows pushed (`tail-000000012345.safetensors`), and `manifest.json` (layout, capacity,
+//! chunk size, rows pushed). Loading rebuilds the ring slot for slot, up to the position a
+//! checkpoint recorded ([`Replay::load_at`]): a save that a crash cut short, or one newer than
+//! the checkpoint, is never read. Files are deleted only by [`Replay::prune`], which a run calls
+//! after its checkpoint has committed the new position.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -26,6 +30,10 @@ struct Manifest {
 impl Replay {
     fn chunk_name(k: u64) -> String {
         format!("chunk-{k:010}.safetensors")
+    }
+
+    fn tail_name(total: u64) -> String {
+        format!("tail-{total:012}.safetensors")
     }
 
     /// Rows `[from, to)` (global indices, all stored) as a safetensors file.
@@ -83,9 +91,11 @@ impl Replay {
             .map_err(|e| TraitsError::external("replay chunk encoding", e).into())
     }
 
-    /// Saves to `dir`: complete chunks not yet on disk (immutable files), the partial last chunk,
-    /// and `manifest.json`, each written atomically; chunk files that fell out of the ring are
-    /// removed. Cost is proportional to the steps added since the last save.
+    /// Saves to `dir`: complete chunks not yet on disk (immutable files), the partial last chunk
+    /// as `tail-<total>`, and `manifest.json`, each written atomically. Nothing is deleted: a
+    /// checkpoint that still names an older position can load it ([`Replay::prune`] removes what
+    /// no position needs once the new one is committed). Cost is proportional to the steps added
+    /// since the last save.
     pub fn save(&mut self, dir: &Path) -> Result<()> {
         let cs = self.config.chunk_steps as u64;
         let oldest = self.total - self.len() as u64;
@@ -97,7 +107,7 @@ impl Replay {
         }
         self.saved_chunks = complete;
         let tail = self.encode_rows((complete * cs).max(oldest), self.total)?;
-        atomic_write(&dir.join("tail.safetensors"), &tail)?;
+        atomic_write(&dir.join(Self::tail_name(self.total)), &tail)?;
         let manifest = Manifest {
             layout: self.layout,
             capacity: self.config.capacity,
@@ -106,30 +116,57 @@ impl Replay {
         };
         let json = serde_json::to_vec_pretty(&manifest)
             .map_err(|e| TraitsError::external("replay manifest", e))?;
-        atomic_write(&dir.join("manifest.json"), &json)?;
-        if let Ok(entries) = std::fs::read_dir(dir) {
-            for e in entries.flatten() {
-                let name = e.file_name().to_string_lossy().to_string();
-                if let Some(k) = name
-                    .strip_prefix("chunk-")
-                    .and_then(|s| s.strip_suffix(".safetensors"))
-                    .and_then(|s| s.parse::<u64>().ok())
-                {
-                    if (k + 1) * cs <= oldest {
-                        let _ = std::fs::remove_file(e.path());
-                    }
-                }
+        atomic_write(&dir.join("manifest.json"), &json)
+    }
+
+    /// Deletes from `dir` what loading this replay's position does not read: chunks that fell
+    /// out of the ring and every other tail. Call it after the checkpoint that records
+    /// [`Replay::total`] is committed.
+    pub fn prune(&self, dir: &Path) -> Result<()> {
+        let cs = self.config.chunk_steps as u64;
+        let oldest = self.total - self.len() as u64;
+        let keep_tail = Self::tail_name(self.total);
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return Ok(());
+        };
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            let stale_chunk = name
+                .strip_prefix("chunk-")
+                .and_then(|s| s.strip_suffix(".safetensors"))
+                .and_then(|s| s.parse::<u64>().ok())
+                .is_some_and(|k| (k + 1) * cs <= oldest || k >= self.total / cs);
+            let stale_tail =
+                (name.starts_with("tail") && name.ends_with(".safetensors")) && name != keep_tail;
+            if stale_chunk || stale_tail {
+                crate::fsio::remove(&e.path());
             }
         }
         Ok(())
     }
 
-    /// Rebuilds a replay saved by [`Replay::save`]; the layout and chunk size must match, the
-    /// capacity comes from `config` (it must be the saved one for an exact resume).
+    /// Rebuilds the newest replay saved by [`Replay::save`] in `dir` (the position its manifest
+    /// records); the layout and chunk size must match, the capacity comes from `config` (it must
+    /// be the saved one for an exact resume).
     pub fn load(dir: &Path, layout: StepLayout, config: ReplayConfig) -> Result<Self> {
+        Self::load_at(dir, layout, config, None)
+    }
+
+    /// Rebuilds the replay as it was when `total` rows had been pushed (the position a
+    /// checkpoint records; `None`: the manifest's), from the chunks before it and its tail.
+    /// Rows saved after that position are not read.
+    pub fn load_at(
+        dir: &Path,
+        layout: StepLayout,
+        config: ReplayConfig,
+        total: Option<u64>,
+    ) -> Result<Self> {
         let mpath = dir.join("manifest.json");
-        let manifest: Manifest = serde_json::from_slice(&read(&mpath)?)
+        let mut manifest: Manifest = serde_json::from_slice(&read(&mpath)?)
             .map_err(|e| Error::corrupt(&mpath, e.to_string()))?;
+        if let Some(total) = total {
+            manifest.total = total;
+        }
         if manifest.layout != layout
             || manifest.chunk_steps != config.chunk_steps
             || manifest.capacity != config.capacity
@@ -162,7 +199,13 @@ impl Replay {
         let mut files: Vec<_> = (oldest / cs..complete)
             .map(|k| dir.join(Self::chunk_name(k)))
             .collect();
-        files.push(dir.join("tail.safetensors"));
+        let tail = dir.join(Self::tail_name(manifest.total));
+        if total.is_none() && !tail.exists() && dir.join("tail.safetensors").exists() {
+            // a replay saved before tails were named by their position
+            files.push(dir.join("tail.safetensors"));
+        } else {
+            files.push(tail);
+        }
         for path in files {
             replay.push_file(&path, layout)?;
         }
@@ -170,7 +213,7 @@ impl Replay {
             return Err(Error::corrupt(
                 &mpath,
                 format!(
-                    "chunks hold {} steps, manifest says {}",
+                    "chunks hold {} steps, the position to load is {}",
                     replay.total, manifest.total
                 ),
             ));

@@ -10,6 +10,43 @@ use serde::{Deserialize, Serialize};
 use crate::presets::{AgentConfig, EnvSpec, Preset, Size};
 use crate::{Error, Result};
 
+/// Paths that `--set` may not change, with the flag that does: the env, its observations and
+/// the preset built the agent's configuration (its input and output sizes, its defaults), so
+/// they change only through the CLI flags that rebuild it.
+const FIXED_BY_FLAGS: [(&str, &str); 7] = [
+    ("env", "--env"),
+    ("env_options.obs", "--obs"),
+    ("env_options.width", "--obs pixels with its frame size"),
+    ("env_options.height", "--obs pixels with its frame size"),
+    ("preset", "--preset"),
+    ("size", "--size"),
+    (
+        "env_options",
+        "--obs / --action-repeat, or one field of env_options",
+    ),
+];
+
+/// The settings a resumed run may change (`girl train` on an existing run directory with other
+/// flags or `--set`s): the length of the run, evaluation and checkpoint cadence, logging, and
+/// the optimisers' learning rates, gradient clips and the entropy bonus, which act from the next
+/// update on. Everything else (shapes, the env, seeds, the replay, the trust region, the loss)
+/// would silently make another run out of the saved one, so it is refused with the list of
+/// differences.
+pub const RESUME_SAFE: [&str; 12] = [
+    "steps",
+    "eval_every",
+    "eval_episodes",
+    "checkpoint_every",
+    "log_every",
+    "dfm_horizon",
+    "agent.update.wm_lr",
+    "agent.update.wm_grad_clip",
+    "agent.actor_critic.actor_lr",
+    "agent.actor_critic.critic_lr",
+    "agent.actor_critic.grad_clip",
+    "agent.actor_critic.entropy",
+];
+
 /// Everything a run is: saved as `config.json` in its directory.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -103,6 +140,61 @@ impl RunConfig {
             )
             .into());
         }
+        if self.dfm_horizon == 0 {
+            return Err(TraitsError::invalid(
+                "dfm_horizon",
+                "must be at least 1 (the held-out DFM(L) needs L ≥ 1)",
+            )
+            .into());
+        }
+        if self.agent.replay.capacity < self.seq {
+            return Err(TraitsError::invalid(
+                "agent.replay.capacity",
+                format!(
+                    "{} steps cannot hold one sequence of seq = {}",
+                    self.agent.replay.capacity, self.seq
+                ),
+            )
+            .into());
+        }
+        self.check_memory()
+    }
+
+    /// A rough bound on the memory one update needs (weights with their gradients and Adam
+    /// moments, the batch's activations, the imagined rollout's): sizes that cannot be allocated
+    /// are a typed [`Error::TooLarge`] here, before anything runs, not an allocation failure that
+    /// aborts the process later.
+    fn check_memory(&self) -> Result<()> {
+        let r = &self.agent.rssm;
+        let ac = &self.agent.actor_critic;
+        let w = |v: usize| v as u128;
+        let obs = w(r.obs.state_dim.unwrap_or(0))
+            + r.obs
+                .pixels
+                .map_or(0, |p| w(p.channels) * w(p.size) * w(p.size));
+        let (deter, stoch, hid, k) = (w(r.deter), w(r.stoch), w(r.hidden), w(r.ensemble));
+        let feat = deter + stoch;
+        let params = 4 * deter * (deter + stoch + w(r.action_dim) + w(r.embed))
+            + k * deter * hid
+            + 4 * hid * (feat + w(r.embed))
+            + 8 * w(ac.hidden) * (feat + w(ac.hidden) + w(r.action_dim));
+        let rows = w(self.batch) * w(self.seq);
+        let wide = deter + stoch + w(r.embed) + k * hid + hid;
+        let batch = rows * (obs + 8 * wide);
+        let horizon = w(self.agent.update.horizon) + 1;
+        let imagined = rows * horizon * (4 * wide + 8 * w(ac.hidden));
+        let need = 4 * (4 * params + batch + imagined);
+        let available = crate::replay::available_memory().map_or(u128::from(u64::MAX), u128::from);
+        if need > available {
+            return Err(Error::TooLarge {
+                what: format!(
+                    "an update at batch {} × seq {} with deter {}, hidden {}, K = {}, actor–critic hidden {}",
+                    self.batch, self.seq, r.deter, r.hidden, r.ensemble, ac.hidden
+                ),
+                need,
+                available,
+            });
+        }
         Ok(())
     }
 
@@ -121,13 +213,31 @@ impl RunConfig {
             let (path, value) = s
                 .split_once('=')
                 .ok_or_else(|| bad(s, "expected PATH=VALUE".into()))?;
+            if let Some((fixed, flag)) = FIXED_BY_FLAGS.iter().find(|(f, _)| path == *f) {
+                return Err(bad(
+                    s,
+                    format!("`{fixed}` chose the agent's shapes and defaults: set it with its own flag ({flag}), not --set"),
+                ));
+            }
             let value: serde_json::Value = serde_json::from_str(value)
                 .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
             let mut at = &mut v;
+            let mut walked = String::new();
             for key in path.split('.') {
+                if at.is_null() {
+                    return Err(bad(
+                        s,
+                        format!("`{walked}` is null (an option that is off): set it as a whole JSON object, not a field inside it"),
+                    ));
+                }
                 at = at
                     .get_mut(key)
                     .ok_or_else(|| bad(s, format!("no field `{key}` in the run configuration")))?;
+                walked = if walked.is_empty() {
+                    key.to_string()
+                } else {
+                    format!("{walked}.{key}")
+                };
             }
             *at = value;
         }
@@ -136,6 +246,57 @@ impl RunConfig {
         })?;
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// The dotted paths (leaves of the JSON form) where `self` and `other` differ.
+    pub fn differences(&self, other: &RunConfig) -> Vec<String> {
+        fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+            use serde_json::Value::Object;
+            match (a, b) {
+                (Object(x), Object(y)) => {
+                    let keys: std::collections::BTreeSet<&String> =
+                        x.keys().chain(y.keys()).collect();
+                    for k in keys {
+                        let p = if path.is_empty() {
+                            k.clone()
+                        } else {
+                            format!("{path}.{k}")
+                        };
+                        let null = serde_json::Value::Null;
+                        walk(
+                            &p,
+                            x.get(k).unwrap_or(&null),
+                            y.get(k).unwrap_or(&null),
+                            out,
+                        );
+                    }
+                }
+                _ if a != b => out.push(path.to_string()),
+                _ => {}
+            }
+        }
+        let (a, b) = (serde_json::to_value(self), serde_json::to_value(other));
+        let mut out = Vec::new();
+        match (a, b) {
+            (Ok(a), Ok(b)) => walk("", &a, &b, &mut out),
+            _ => out.push("(the configuration)".into()),
+        }
+        out
+    }
+
+    /// Checks that a resume with `self` may continue the run saved with `saved`: every
+    /// difference must be one of [`RESUME_SAFE`]; the error lists the others.
+    pub fn check_resume(&self, saved: &RunConfig) -> std::result::Result<(), Vec<String>> {
+        let unsafe_: Vec<String> = self
+            .differences(saved)
+            .into_iter()
+            .filter(|p| !RESUME_SAFE.contains(&p.as_str()))
+            .collect();
+        if unsafe_.is_empty() {
+            Ok(())
+        } else {
+            Err(unsafe_)
+        }
     }
 
     pub(super) fn task_ids(&self) -> Result<Vec<String>> {
@@ -177,4 +338,92 @@ pub fn env_spec(env: &str, opts: &EnvOptions) -> Result<EnvSpec> {
         action_dim: e.action_space().dim(),
         tasks: ids.len(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg() -> RunConfig {
+        RunConfig::new(
+            "native/reach",
+            EnvOptions::default(),
+            Preset::Girl,
+            Size::Small,
+            0,
+            None,
+        )
+        .unwrap()
+    }
+
+    fn set(s: &[&str]) -> Result<RunConfig> {
+        cfg().with_overrides(&s.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+    }
+
+    fn err(s: &[&str]) -> String {
+        set(s).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn overrides_apply_and_bad_ones_are_typed_errors() {
+        let c = set(&["batch=9", "agent.actor_critic.entropy=0.02"]).unwrap();
+        assert_eq!((c.batch, c.agent.actor_critic.entropy), (9, 0.02));
+        assert!(err(&["batch"]).contains("expected PATH=VALUE"));
+        assert!(err(&["agent.nope=1"]).contains("no field `nope`"));
+        assert!(err(&["batch=\"many\""]).contains("overridden configuration"));
+        assert!(err(&["batch=-3"]).contains("overridden configuration"));
+        for fixed in [
+            "env=native/reacher",
+            "preset=dreamer",
+            "size=paper",
+            "env_options.obs=pixels",
+        ] {
+            assert!(err(&[fixed]).contains("its own flag"), "{fixed}");
+        }
+        assert_eq!(
+            set(&["env_options.action_repeat=2"])
+                .unwrap()
+                .env_options
+                .action_repeat,
+            2
+        );
+        // a path into an option that is off (null)
+        let mut c = cfg();
+        c.agent.rssm.obs.pixels = None;
+        let e = c
+            .with_overrides(&["agent.rssm.obs.pixels.size=64".to_string()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`agent.rssm.obs.pixels` is null"), "{e}");
+    }
+
+    #[test]
+    fn a_resume_may_change_the_safe_settings_only() {
+        let saved = cfg();
+        let ok = set(&[
+            "steps=99",
+            "agent.actor_critic.actor_lr=0.001",
+            "eval_every=7",
+        ])
+        .unwrap();
+        assert!(ok.check_resume(&saved).is_ok());
+        let bad = set(&["batch=3", "agent.rssm.deter=96", "log_every=2"]).unwrap();
+        let diff = bad.check_resume(&saved).unwrap_err();
+        assert_eq!(
+            diff,
+            vec!["agent.rssm.deter".to_string(), "batch".to_string()]
+        );
+        assert!(saved.differences(&saved).is_empty());
+    }
+
+    #[test]
+    fn settings_that_cannot_run_are_refused_at_open() {
+        assert!(err(&["dfm_horizon=0"]).contains("dfm_horizon"));
+        assert!(err(&["agent.replay.capacity=10", "seq=32"]).contains("cannot hold one sequence"));
+        let e = set(&["agent.rssm.deter=1000000000"]).unwrap_err();
+        assert!(matches!(e, Error::TooLarge { .. }), "{e}");
+        let e = set(&["batch=100000000000"]).unwrap_err();
+        assert!(matches!(e, Error::TooLarge { .. }), "{e}");
+        assert!(e.to_string().contains("too large"), "{e}");
+    }
 }

@@ -66,3 +66,24 @@ pub(super) fn truncate_metrics(path: &Path, env_step: u64) -> Result<()> {
     }
     atomic_write(path, out.as_bytes())
 }
+
+/// Moves a `metrics.jsonl` that no checkpoint accounts for aside, to the first free
+/// `metrics.jsonl.N` (N = 1, 2, …), so that a fresh start never appends to another run's lines.
+pub(super) fn rotate_metrics(path: &Path) -> Result<()> {
+    if !path.exists() {
+        return Ok(());
+    }
+    let name = path
+        .file_name()
+        .map_or_else(Default::default, |n| n.to_string_lossy().to_string());
+    let aside = (1..)
+        .map(|n| path.with_file_name(format!("{name}.{n}")))
+        .find(|p| !p.exists())
+        .unwrap_or_else(|| path.with_file_name(format!("{name}.old")));
+    eprintln!(
+        "note: {} holds lines of a run that stopped before its first checkpoint; moved to {}",
+        path.display(),
+        aside.display()
+    );
+    std::fs::rename(path, &aside).map_err(|e| Error::io(path, e))
+}
