@@ -16,11 +16,13 @@ use std::path::{Path, PathBuf};
 use candle_core::{Device, Tensor};
 use serde::{de::DeserializeOwned, Serialize};
 
+use crate::checksum::FileInfo;
 use crate::fsio::{atomic_write, read};
 use crate::{Error, Result};
 
-/// The metadata key of the tensor file's format version.
-const FORMAT_KEY: &str = "girl.format";
+/// The metadata key that named the tensor file's format before the `girl` entry
+/// ([`crate::checksum`]: format, and checksums of every tensor and of `state.json`).
+const LEGACY_FORMAT_KEY: &str = "girl.format";
 
 /// The format this build writes. Format 2 stores every linear layer (world model, grounders,
 /// actor–critic) as girl-nn's `Linear`, `W` `[in, out]`; format 1 (files without the key)
@@ -86,13 +88,18 @@ impl CheckpointStore {
             .into_iter()
             .map(|(k, t)| Ok((k, t.contiguous()?)))
             .collect::<std::result::Result<_, candle_core::Error>>()?;
-        let meta = HashMap::from([(FORMAT_KEY.to_string(), FORMAT.to_string())]);
+        let json = serde_json::to_vec_pretty(state)
+            .map_err(|e| girl_traits::Error::external("checkpoint state", e))?;
+        let mut info = FileInfo::new(FORMAT);
+        info.state_crc32 = Some(crate::checksum::crc(&json));
+        for (k, t) in &contiguous {
+            info.record(k, &safetensors::View::data(t));
+        }
+        let meta = info.metadata()?;
         let bytes =
             safetensors::tensor::serialize(contiguous.iter().map(|(k, t)| (*k, t)), Some(meta))
                 .map_err(|e| girl_traits::Error::external("checkpoint encoding", e))?;
         atomic_write(&dir.join("tensors.safetensors"), &bytes)?;
-        let json = serde_json::to_vec_pretty(state)
-            .map_err(|e| girl_traits::Error::external("checkpoint state", e))?;
         atomic_write(&dir.join("state.json"), &json)?;
         atomic_write(&self.dir.join("LATEST"), Self::name(step).as_bytes())?;
         self.prune()?;
@@ -150,14 +157,32 @@ impl CheckpointStore {
         let bytes = read(&tpath)?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, device)
             .map_err(|e| Error::corrupt(&tpath, e.to_string()))?;
-        let format = safetensors::SafeTensors::read_metadata(&bytes)
-            .ok()
-            .and_then(|(_, m)| m.metadata().as_ref()?.get(FORMAT_KEY)?.parse::<u32>().ok())
-            .unwrap_or(1);
+        let (info, meta) = crate::checksum::read(&tpath, &bytes)?;
+        // format 2 files of before the `girl` entry name their format in `girl.format`
+        let format = info.as_ref().map(|i| i.format).unwrap_or_else(|| {
+            meta.get(LEGACY_FORMAT_KEY)
+                .and_then(|f| f.parse::<u32>().ok())
+                .unwrap_or(1)
+        });
         check_format(&tpath, format)?;
+        if let Some(info) = &info {
+            crate::checksum::verify(&tpath, &bytes, info)?;
+        }
         let spath = dir.join("state.json");
-        let state = serde_json::from_slice(&read(&spath)?)
-            .map_err(|e| Error::corrupt(&spath, e.to_string()))?;
+        let sbytes = read(&spath)?;
+        if let Some(want) = info.as_ref().and_then(|i| i.state_crc32.as_ref()) {
+            let got = crate::checksum::crc(&sbytes);
+            if &got != want {
+                return Err(Error::corrupt(
+                    &spath,
+                    format!(
+                        "fails its checksum (crc32 {got}, recorded {want} in tensors.safetensors)"
+                    ),
+                ));
+            }
+        }
+        let state =
+            serde_json::from_slice(&sbytes).map_err(|e| Error::corrupt(&spath, e.to_string()))?;
         Ok(Some(Checkpoint {
             step,
             tensors,
@@ -211,6 +236,36 @@ mod tests {
         std::fs::remove_dir_all(&run).unwrap();
     }
 
+    /// A flipped bit in a tensor payload or in the state is an error naming the file.
+    #[test]
+    fn a_flipped_bit_is_a_typed_error_naming_the_file() {
+        let run = tmp("flip");
+        let store = CheckpointStore::new(&run, 2);
+        let t = Tensor::new(&[1.0f32, 2.0, 3.0, 4.0], &Device::Cpu).unwrap();
+        store.save(7, &[("w".into(), t)], &7u64).unwrap();
+        let dir = run.join("checkpoints/ckpt-000000000007");
+        let f = dir.join("tensors.safetensors");
+        let good = std::fs::read(&f).unwrap();
+        let mut bad = good.clone();
+        let last = bad.len() - 1; // inside the last payload
+        bad[last] ^= 0x10;
+        std::fs::write(&f, &bad).unwrap();
+        let err = store.latest::<u64>(&Device::Cpu).unwrap_err();
+        assert!(
+            matches!(err, Error::Corrupt { .. })
+                && err.to_string().contains("checksum")
+                && err.to_string().contains("tensors.safetensors"),
+            "{err}"
+        );
+        std::fs::write(&f, &good).unwrap();
+        std::fs::write(dir.join("state.json"), b"8").unwrap();
+        let err = store.latest::<u64>(&Device::Cpu).unwrap_err();
+        assert!(err.to_string().contains("state.json"), "{err}");
+        std::fs::write(dir.join("state.json"), b"7").unwrap();
+        assert_eq!(store.latest::<u64>(&Device::Cpu).unwrap().unwrap().state, 7);
+        std::fs::remove_dir_all(&run).unwrap();
+    }
+
     #[test]
     fn refuses_other_formats() {
         let run = tmp("fmt");
@@ -232,7 +287,7 @@ mod tests {
         );
         // a newer format
         let v = Tensor::zeros(3, candle_core::DType::F32, &Device::Cpu).unwrap();
-        let meta = HashMap::from([(FORMAT_KEY.to_string(), "99".to_string())]);
+        let meta = FileInfo::new(99).metadata().unwrap();
         let new = safetensors::tensor::serialize([("w", &v)], Some(meta)).unwrap();
         std::fs::write(&f, new).unwrap();
         let err = store.latest::<u64>(&Device::Cpu).unwrap_err();

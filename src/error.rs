@@ -101,6 +101,14 @@ pub enum Error {
         /// Steps one window needs.
         need: usize,
     },
+    /// A stop was requested (SIGINT / SIGTERM once [`crate::trainer::stop_on_signals`] is
+    /// installed, or [`crate::trainer::request_stop`]): the run checkpointed at the episode end
+    /// and stopped; training it again resumes there.
+    #[error("stopped on request at env step {env_step}, checkpointed; run the same command again to resume")]
+    Interrupted {
+        /// The env step of the checkpoint it stopped at.
+        env_step: u64,
+    },
 }
 
 impl Error {

@@ -270,7 +270,8 @@ pub fn failures(spec: &GridSpec, out: &Path) -> Result<Vec<CellFailure>> {
 /// Runs shard `shard.0` of `shard.1` of the grid (all of it for `(0, 1)`), cell by cell. A cell
 /// that fails is recorded as failed (`failed.json` in its run directory, with the error) and
 /// the shard goes on to the next; running the shard again retries it. A cell whose directory
-/// another process holds ([`Error::Locked`]: an overlapping shard) stops the shard at once.
+/// another process holds ([`Error::Locked`]: an overlapping shard) stops the shard at once, and
+/// so does a stop request ([`Error::Interrupted`], after the cell's checkpoint).
 pub fn run(
     spec: &GridSpec,
     out: &Path,
@@ -309,7 +310,8 @@ pub fn run(
                 }
                 outcome.results.push(r);
             }
-            Err(e @ Error::Locked { .. }) => return Err(e),
+            // another shard holds the cell, or a stop was requested: the shard ends here
+            Err(e @ (Error::Locked { .. } | Error::Interrupted { .. })) => return Err(e),
             Err(e) => {
                 eprintln!(
                     "cell {} on {} seed {} failed: {e}",

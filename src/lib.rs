@@ -10,6 +10,7 @@ pub mod actor_critic;
 pub mod agent;
 pub mod batch;
 pub mod checkpoint;
+mod checksum;
 pub mod episode;
 mod error;
 pub mod fsio;

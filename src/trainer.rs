@@ -82,6 +82,44 @@ pub struct Trainer {
     lock: Option<RunLock>,
 }
 
+static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Asks every running [`Trainer::run`] of this process to checkpoint at its next episode end
+/// and return [`Error::Interrupted`].
+pub fn request_stop() {
+    STOP.store(true, std::sync::atomic::Ordering::SeqCst);
+}
+
+/// Whether a stop was requested ([`request_stop`]).
+pub fn stop_requested() -> bool {
+    STOP.load(std::sync::atomic::Ordering::SeqCst)
+}
+
+/// Installs handlers that turn SIGINT and SIGTERM (SIGHUP too; Ctrl-C on Windows) into
+/// [`request_stop`]: the run checkpoints at the next episode end and exits cleanly, so a batch
+/// scheduler's preemption or a Ctrl-C loses at most one episode. A second signal while the first
+/// is pending exits at once (the last checkpoint stays valid: writes are atomic). For programs
+/// (`girl`, the grid examples); a library never installs handlers on its own.
+pub fn stop_on_signals() -> Result<()> {
+    static INSTALLED: std::sync::OnceLock<std::result::Result<(), String>> =
+        std::sync::OnceLock::new();
+    INSTALLED
+        .get_or_init(|| install_stop_handler().map_err(|e| e.to_string()))
+        .clone()
+        .map_err(|e| TraitsError::external("signal handler", std::io::Error::other(e)).into())
+}
+
+fn install_stop_handler() -> std::result::Result<(), ctrlc::Error> {
+    ctrlc::set_handler(|| {
+        if stop_requested() {
+            eprintln!("second stop signal: exiting now (the last checkpoint is intact)");
+            std::process::exit(130);
+        }
+        eprintln!("stop requested: checkpointing at the end of this episode");
+        request_stop();
+    })
+}
+
 /// How [`Trainer::open_with`] opens a run directory.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Access {
@@ -378,8 +416,10 @@ impl Trainer {
                     self.state.next_eval += self.cfg.eval_every;
                 }
             }
+            let stop = stop_requested();
             if self.state.env_step >= self.state.next_checkpoint
                 || self.state.env_step >= self.cfg.steps
+                || stop
             {
                 // the checkpoint records the next one's step, so that a resumed run checkpoints
                 // where the uninterrupted one does
@@ -387,6 +427,12 @@ impl Trainer {
                     self.state.next_checkpoint += self.cfg.checkpoint_every.max(1);
                 }
                 self.checkpoint()?;
+            }
+            if stop && self.state.env_step < self.cfg.steps {
+                bar.finish_and_clear();
+                return Err(Error::Interrupted {
+                    env_step: self.state.env_step,
+                });
             }
         }
         bar.finish_and_clear();

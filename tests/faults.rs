@@ -300,3 +300,45 @@ fn a_fresh_start_rotates_the_metrics_of_a_run_without_checkpoint() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// SIGTERM (a scheduler's preemption) and SIGINT (Ctrl-C) make a run checkpoint at the next
+/// episode end and exit cleanly; running it again resumes there and finishes.
+#[test]
+fn a_stop_signal_checkpoints_and_exits_cleanly() {
+    for signal in ["TERM", "INT"] {
+        let dir = tmp(&format!("signal-{signal}"));
+        let mut owner = spawn(train_for(&dir, 100_000));
+        // wait for training to be under way (a few episodes logged)
+        let metrics = dir.join("metrics.jsonl");
+        for _ in 0..1500 {
+            let lines = std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count());
+            if lines >= 12 {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        let killed = Command::new("kill")
+            .args([&format!("-{signal}"), &owner.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(killed.success());
+        let status = owner.wait().unwrap();
+        let mut err = String::new();
+        std::io::Read::read_to_string(owner.stderr.as_mut().unwrap(), &mut err).unwrap();
+        assert!(status.success(), "SIG{signal}: {status} {err}");
+        assert!(err.contains("stopped on request"), "{err}");
+        assert!(!dir.join("LOCK").exists(), "the lock is released");
+        let stopped = outcome(&dir);
+        let step: u64 = stopped.latest.trim()["ckpt-".len()..].parse().unwrap();
+        assert!(step > 0 && step < 100_000, "checkpoint at {step}");
+        // the same run, resumed, goes on from there to a nearer end
+        let again = run(train_for(&dir, step + 40));
+        assert!(
+            again.status.success(),
+            "{}",
+            String::from_utf8_lossy(&again.stderr)
+        );
+        assert_ne!(outcome(&dir).latest, stopped.latest);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

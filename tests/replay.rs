@@ -120,6 +120,20 @@ fn bad_steps_and_budgets_are_errors() {
     }
 }
 
+/// The number of files in `dir` whose name starts with `prefix`.
+fn files_named(dir: &std::path::Path, prefix: &str) -> usize {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .starts_with(prefix)
+        })
+        .count()
+}
+
 #[test]
 fn a_saved_replay_resumes_slot_for_slot() {
     for (cap, n) in [(100usize, 60u64), (100, 250), (40, 41)] {
@@ -150,28 +164,10 @@ fn a_saved_replay_resumes_slot_for_slot() {
         );
         assert_eq!(so, sf, "capacity {cap}, the first save's position");
         a.prune(&dir).unwrap();
-        let tails = std::fs::read_dir(&dir)
-            .unwrap()
-            .filter(|e| {
-                e.as_ref()
-                    .unwrap()
-                    .file_name()
-                    .to_string_lossy()
-                    .starts_with("tail")
-            })
-            .count();
+        let tails = files_named(&dir, "tail");
         assert_eq!(tails, 1, "one tail after pruning");
         // chunks that fell out of the ring are gone
-        let chunks = std::fs::read_dir(&dir)
-            .unwrap()
-            .filter(|e| {
-                e.as_ref()
-                    .unwrap()
-                    .file_name()
-                    .to_string_lossy()
-                    .starts_with("chunk-")
-            })
-            .count();
+        let chunks = files_named(&dir, "chunk-");
         assert!(
             chunks <= cap / 16 + 1,
             "{chunks} chunk files kept for capacity {cap}"
@@ -194,6 +190,29 @@ fn a_truncated_chunk_is_a_clear_error() {
     let err = Replay::load(&dir, layout(), cfg(100)).unwrap_err();
     assert!(matches!(err, Error::Corrupt { .. }), "{err}");
     assert!(err.to_string().contains("chunk-0000000001"), "{err}");
+    // one flipped bit in a payload (the last column's last byte) fails its checksum
+    let mut flipped = bytes.clone();
+    let last = flipped.len() - 1;
+    flipped[last] ^= 0x01;
+    std::fs::write(&chunk, &flipped).unwrap();
+    let err = Replay::load(&dir, layout(), cfg(100)).unwrap_err();
+    assert!(
+        err.to_string().contains("chunk-0000000001") && err.to_string().contains("checksum"),
+        "{err}"
+    );
+    // a chunk of another format says so (the header's JSON, edited in place)
+    let key = b"\\\"format\\\":1";
+    let at = bytes
+        .windows(key.len())
+        .position(|w| w == key)
+        .expect("the chunk names its format");
+    let mut other = bytes.clone();
+    other[at + key.len() - 1] = b'7';
+    std::fs::write(&chunk, &other).unwrap();
+    let err = Replay::load(&dir, layout(), cfg(100)).unwrap_err();
+    assert!(err.to_string().contains("format 7"), "{err}");
+    std::fs::write(&chunk, &bytes).unwrap();
+    assert_eq!(Replay::load(&dir, layout(), cfg(100)).unwrap().total(), 40);
     // a mismatched layout is refused, too
     let other = StepLayout {
         state_dim: 5,

@@ -198,6 +198,7 @@ impl GridArgs {
         let spec = self.spec(d)?;
         let out = self.out.clone().unwrap_or_else(|| d.out.clone());
         if !self.report_only {
+            girl::trainer::stop_on_signals()?;
             run(&spec, &out, self.shard()?, self.quiet)?;
         } else {
             spec.save_or_check(&out)?;

@@ -131,8 +131,12 @@ fn main() -> Result<()> {
             if a.quiet {
                 t = t.quiet();
             }
-            let summary = t.run()?;
-            println!("{}", serde_json::to_string_pretty(&summary)?);
+            girl::trainer::stop_on_signals()?;
+            match t.run() {
+                Ok(summary) => println!("{}", serde_json::to_string_pretty(&summary)?),
+                Err(e @ girl::Error::Interrupted { .. }) => eprintln!("{e}"),
+                Err(e) => return Err(e.into()),
+            }
             eprintln!("run directory: {}", dir.display());
         }
         Command::Eval { run_dir, episodes } => {

@@ -6,7 +6,6 @@
 //! the checkpoint, is never read. Files are deleted only by [`Replay::prune`], which a run calls
 //! after its checkpoint has committed the new position.
 
-use std::collections::HashMap;
 use std::path::Path;
 
 use girl_traits::Error as TraitsError;
@@ -15,8 +14,15 @@ use safetensors::tensor::{Dtype, TensorView};
 use serde::{Deserialize, Serialize};
 
 use super::{Columns, Replay, ReplayConfig, StepLayout, StepRecord};
+use crate::checksum::FileInfo;
 use crate::fsio::{atomic_write, read};
 use crate::{Error, Result};
+
+/// The chunk format this build writes and reads: columns `states`, `pixels`, `actions`,
+/// `features`, `rewards`, `first`, `terminal`, `tasks`, each with its checksum, in the `girl`
+/// metadata entry ([`crate::checksum`]). Chunks without the entry (written before it) are read as
+/// this format without checksums, their first row from the `first_row` key.
+const FORMAT: u32 = 1;
 
 /// What `manifest.json` in a replay directory records.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -85,8 +91,12 @@ impl Replay {
             .map(|(n, d, s, b)| TensorView::new(*d, s.clone(), b).map(|v| (n.to_string(), v)))
             .collect::<std::result::Result<Vec<_>, _>>()
             .map_err(|e| TraitsError::external("replay chunk encoding", e))?;
-        let mut meta = HashMap::new();
-        meta.insert("first_row".to_string(), from.to_string());
+        let mut info = FileInfo::new(FORMAT);
+        info.first_row = Some(from);
+        for (name, _, _, bytes) in &owned {
+            info.record(name, bytes);
+        }
+        let meta = info.metadata()?;
         safetensors::tensor::serialize(views, Some(meta))
             .map_err(|e| TraitsError::external("replay chunk encoding", e).into())
     }
@@ -226,14 +236,24 @@ impl Replay {
         let bytes = read(path)?;
         let st = safetensors::SafeTensors::deserialize(&bytes)
             .map_err(|e| Error::corrupt(path, e.to_string()))?;
-        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)
-            .map_err(|e| Error::corrupt(path, e.to_string()))?;
-        let first_row: u64 = meta
-            .metadata()
-            .as_ref()
-            .and_then(|m| m.get("first_row"))
-            .and_then(|s| s.parse().ok())
-            .ok_or_else(|| Error::corrupt(path, "no first_row metadata"))?;
+        let (info, meta) = crate::checksum::read(path, &bytes)?;
+        let first_row: u64 = match &info {
+            Some(info) => {
+                if info.format != FORMAT {
+                    return Err(Error::corrupt(
+                        path,
+                        format!(
+                            "replay chunk format {}; this build reads format {FORMAT}",
+                            info.format
+                        ),
+                    ));
+                }
+                crate::checksum::verify(path, &bytes, info)?;
+                info.first_row
+            }
+            None => meta.get("first_row").and_then(|s| s.parse().ok()),
+        }
+        .ok_or_else(|| Error::corrupt(path, "no first_row metadata"))?;
         if first_row > self.total {
             return Err(Error::corrupt(
                 path,
