@@ -10,7 +10,7 @@
 
 use std::collections::HashMap;
 
-use candle_core::{DType, Tensor, Var, D};
+use candle_core::{DType, Device, Tensor, Var, D};
 use candle_nn::VarMap;
 use girl_nn::{clip_grad_norm, restore_tensor, Adam, AdamParams};
 use girl_traits::{ensure_finite, Error as TraitsError, Metrics, Noise};
@@ -191,6 +191,18 @@ impl ActorCritic {
         action_dim: usize,
         seed: u64,
     ) -> Result<Self> {
+        Self::new_on(cfg, feat_dim, action_dim, seed, &Device::Cpu)
+    }
+
+    /// [`ActorCritic::new`] with its variables on `device` (the same seeded values on every
+    /// device: they are drawn on the CPU's generator).
+    pub fn new_on(
+        cfg: ActorCriticConfig,
+        feat_dim: usize,
+        action_dim: usize,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self> {
         cfg.validate()?;
         if feat_dim == 0 || action_dim == 0 {
             return Err(TraitsError::invalid(
@@ -201,9 +213,18 @@ impl ActorCritic {
         }
         let varmap = VarMap::new();
         let h = cfg.hidden;
-        let actor = Mlp::new(&varmap, "actor", feat_dim, h, 2 * action_dim, cfg.tasks)?;
-        let critic = Mlp::new(&varmap, "critic", feat_dim, h, 1, cfg.tasks)?;
-        let slow = Mlp::new(&varmap, "slow", feat_dim, h, 1, cfg.tasks)?;
+        let dev = device;
+        let actor = Mlp::new(
+            &varmap,
+            dev,
+            "actor",
+            feat_dim,
+            h,
+            2 * action_dim,
+            cfg.tasks,
+        )?;
+        let critic = Mlp::new(&varmap, dev, "critic", feat_dim, h, 1, cfg.tasks)?;
+        let slow = Mlp::new(&varmap, dev, "slow", feat_dim, h, 1, cfg.tasks)?;
         reseed(&varmap, seed)?;
         copy_prefix(&varmap, "critic", "slow", 1.0)?;
         let actor_opt = Adam::new(

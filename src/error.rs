@@ -61,6 +61,17 @@ pub enum Error {
         available: u128,
     },
 
+    /// A device this build was compiled without.
+    #[error(
+        "device {device} needs the `{feature}` cargo feature: build with --features {feature}"
+    )]
+    DeviceUnavailable {
+        /// The device asked for.
+        device: String,
+        /// The feature that adds it.
+        feature: &'static str,
+    },
+
     /// Another running process writes this run directory.
     #[error("{path} is held by process {pid}, which is still running: one writer per run directory (stop it, or pick another --run-dir / --shard)")]
     Locked {

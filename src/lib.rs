@@ -11,6 +11,7 @@ pub mod agent;
 pub mod batch;
 pub mod checkpoint;
 mod checksum;
+pub mod device;
 pub mod episode;
 mod error;
 pub mod fsio;

@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use candle_core::{DType, Device};
+use candle_core::DType;
 use girl_rssm::Rssm;
 use girl_traits::{Env, Error as TraitsError, Metrics, Noise, NoiseState, TrustRegion};
 use girl_trust::PerTask;
@@ -142,17 +142,18 @@ fn layout_of(env: &dyn Env) -> StepLayout {
 /// The agent of a run. The replay layout's `feature_dim` is set here: a grounder with a frozen
 /// backbone ([`Grounder::cache`]) gets its features cached once per stored step.
 fn build_agent(cfg: &RunConfig, mut layout: StepLayout, tasks: usize) -> Result<Agent> {
-    let dev = Device::Cpu;
+    let dev = cfg.device.device()?;
     let a = &cfg.agent;
     let wm = Rssm::new(a.rssm.clone(), &dev, cfg.seed)?;
     let grounder = a.grounder.build(&dev)?;
     layout.feature_dim = grounder.cache().map_or(0, |c| c.feature_dim());
     let trust = PerTask::replicate(a.trust.build()?, tasks)?;
-    let ac = ActorCritic::new(
+    let ac = ActorCritic::new_on(
         a.actor_critic.clone(),
         a.rssm.feat_dim(),
         layout.action_dim,
         cfg.seed ^ 0xa11ce,
+        &dev,
     )?;
     let parts = AgentParts {
         world_model: wm,
@@ -275,7 +276,8 @@ impl Trainer {
             replay_totals: Vec::new(),
         };
         let metrics = dir.join("metrics.jsonl");
-        match store.latest::<LoopState>(&Device::Cpu)? {
+        let dev = agent.world_model().device().clone();
+        match store.latest::<LoopState>(&dev)? {
             Some(ck) if resuming => {
                 agent.load_tensors(&ck.tensors)?;
                 agent.load_json_state(ck.state.agent.clone())?;

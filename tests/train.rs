@@ -66,48 +66,124 @@ fn resume_continues_exactly() {
     let _ = std::fs::remove_dir_all(&b);
 }
 
-/// The fused CPU ops and their candle-op references give the same training to float
-/// tolerance: a seeded GIRL run (MSAE grounding, K = 5 priors, trust region, actor–critic) of
-/// 20 updates on each path (`girl_nn::runtime::set_fused_ops`), every weight compared.
-#[test]
-fn fused_and_reference_paths_train_alike() {
-    let run = |fused: bool| {
-        std::thread::spawn(move || {
-            girl::nn::runtime::set_fused_ops(fused);
-            let dir = tmp(&format!("paths-{fused}"));
-            let mut cfg = tiny("native/reacher", Preset::Girl, 340);
-            cfg.env_steps_per_update = 2;
-            let mut t = Trainer::open(&dir, cfg).unwrap().quiet();
-            t.run().unwrap();
-            let w = t.weights().unwrap();
-            let _ = std::fs::remove_dir_all(&dir);
-            w
-        })
-        .join()
-        .unwrap()
-    };
-    let (fused, reference) = (run(true), run(false));
-    assert_eq!(fused.len(), reference.len());
+/// The largest difference between two runs' weights, tensor by tensor, relative to the
+/// tensor's largest magnitude, and the tensor it is in.
+fn worst_difference(a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)]) -> (f64, String) {
+    assert_eq!(a.len(), b.len());
     let mut worst = (0.0f64, String::new());
-    for ((kf, f), (kr, r)) in fused.iter().zip(&reference) {
-        assert_eq!(kf, kr);
-        let scale = r
+    for ((ka, x), (kb, y)) in a.iter().zip(b) {
+        assert_eq!(ka, kb);
+        let scale = y
             .iter()
-            .fold(0f64, |m, x| m.max(f64::from(x.abs())))
+            .fold(0f64, |m, v| m.max(f64::from(v.abs())))
             .max(1e-3);
-        let err = f
+        let err = x
             .iter()
-            .zip(r)
-            .fold(0f64, |m, (a, b)| m.max(f64::from((a - b).abs())))
+            .zip(y)
+            .fold(0f64, |m, (p, q)| m.max(f64::from((p - q).abs())))
             / scale;
         if err > worst.0 {
-            worst = (err, kf.clone());
+            worst = (err, ka.clone());
         }
     }
-    eprintln!(
-        "fused vs reference: largest relative difference {:.2e} ({})",
-        worst.0, worst.1
-    );
+    worst
+}
+
+/// The fused CPU ops and their candle-op references (the path every other device runs) give
+/// the same training to float tolerance: seeded runs of GIRL (MSAE grounding, K = 5 priors,
+/// trust region, actor–critic) and of the Dreamer preset, 20 updates each on each path
+/// (`girl_nn::runtime::set_fused_ops`), every weight compared.
+#[test]
+fn fused_and_reference_paths_train_alike() {
+    for preset in [Preset::Girl, Preset::Dreamer] {
+        let run = |fused: bool| {
+            std::thread::spawn(move || {
+                girl::nn::runtime::set_fused_ops(fused);
+                let dir = tmp(&format!("paths-{}-{fused}", preset.name()));
+                let mut cfg = tiny("native/reacher", preset, 340);
+                cfg.env_steps_per_update = 2;
+                let mut t = Trainer::open(&dir, cfg).unwrap().quiet();
+                t.run().unwrap();
+                let w = t.weights().unwrap();
+                let _ = std::fs::remove_dir_all(&dir);
+                w
+            })
+            .join()
+            .unwrap()
+        };
+        let (fused, reference) = (run(true), run(false));
+        let worst = worst_difference(&fused, &reference);
+        eprintln!(
+            "{}: fused vs reference: largest relative difference {:.2e} ({})",
+            preset.name(),
+            worst.0,
+            worst.1
+        );
+        assert!(
+            worst.0 < PATHS_TOLERANCE,
+            "{}: {} differs by {:.2e}",
+            preset.name(),
+            worst.1,
+            worst.0
+        );
+    }
+}
+
+/// `GIRL_FUSED=0` runs a whole `girl train` on the reference path: its weights differ from the
+/// fused run's (the switch took effect) by no more than the paths' tolerance.
+#[test]
+fn girl_fused_0_forces_the_reference_path() {
+    let run = |fused: Option<&str>| {
+        let dir = tmp(&format!("fused-var-{}", fused.unwrap_or("default")));
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_girl"));
+        c.args([
+            "train",
+            "--env",
+            "native/reacher",
+            "--preset",
+            "dreamer",
+            "--quiet",
+        ])
+        .args([
+            "--steps",
+            "340",
+            "--prefill",
+            "300",
+            "--seed",
+            "3",
+            "--eval-every",
+            "0",
+        ])
+        .args([
+            "--set",
+            "batch=8",
+            "--set",
+            "seq=16",
+            "--set",
+            "env_steps_per_update=2",
+        ])
+        .arg("--run-dir")
+        .arg(&dir)
+        .env("CANDLE_NUM_THREADS", "1");
+        match fused {
+            Some(v) => c.env("GIRL_FUSED", v),
+            None => c.env_remove("GIRL_FUSED"),
+        };
+        let out = c.output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let t = Trainer::resume(&dir).unwrap();
+        let w = t.weights().unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        w
+    };
+    let (fused, reference) = (run(None), run(Some("0")));
+    let worst = worst_difference(&fused, &reference);
+    eprintln!("GIRL_FUSED=0 vs default: {:.2e} ({})", worst.0, worst.1);
+    assert!(worst.0 > 0.0, "GIRL_FUSED=0 changed nothing");
     assert!(
         worst.0 < PATHS_TOLERANCE,
         "{} differs by {:.2e}",

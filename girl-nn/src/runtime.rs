@@ -20,21 +20,41 @@
 
 use std::cell::Cell;
 
-thread_local! {
-    static FUSED: Cell<bool> = const { Cell::new(true) };
+/// The variable that turns the fused CPU ops off for a whole process: `GIRL_FUSED=0` runs every
+/// op on its candle-op reference path, the one other devices run (read once).
+pub const FUSED_VAR: &str = "GIRL_FUSED";
+
+/// The process default of [`fused_ops`]: `false` when `GIRL_FUSED` is `0`, `false`, `off` or
+/// `no`, else `true`.
+pub fn fused_by_default() -> bool {
+    static DEFAULT: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *DEFAULT.get_or_init(|| {
+        std::env::var(FUSED_VAR).map_or(true, |v| {
+            !matches!(
+                v.trim().to_ascii_lowercase().as_str(),
+                "0" | "false" | "off" | "no"
+            )
+        })
+    })
 }
 
-/// Whether the calling thread runs the fused CPU ops (`true` unless [`set_fused_ops`] turned
-/// them off).
+thread_local! {
+    static FUSED: Cell<Option<bool>> = const { Cell::new(None) };
+}
+
+/// Whether the calling thread runs the fused CPU ops: what [`set_fused_ops`] last set on this
+/// thread, else the process default ([`fused_by_default`], `GIRL_FUSED`).
 pub fn fused_ops() -> bool {
-    FUSED.with(Cell::get)
+    FUSED.with(Cell::get).unwrap_or_else(fused_by_default)
 }
 
 /// Turns the fused CPU ops on or off for the calling thread; returns the previous setting.
 /// Off, every op that has a fused CPU form (girl-nn's dense, bias + activation and NHWC
 /// convolutions, girl-rssm's roll, prior heads and member KL) runs its candle-op reference.
 pub fn set_fused_ops(on: bool) -> bool {
-    FUSED.with(|f| f.replace(on))
+    FUSED
+        .with(|f| f.replace(Some(on)))
+        .unwrap_or_else(fused_by_default)
 }
 
 /// Whether a fused op runs for a tensor on `device`: a CPU device, with fused ops on for this

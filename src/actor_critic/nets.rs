@@ -11,8 +11,15 @@ use girl_traits::Error as TraitsError;
 use crate::Result;
 
 /// A variable `prefix.name` of shape `dims` in `varmap` (zeros until `reseed` draws it).
-fn var(varmap: &VarMap, prefix: &str, name: &str, dims: &[usize], init: Init) -> Result<Var> {
-    let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu).pp(prefix);
+fn var(
+    varmap: &VarMap,
+    dev: &Device,
+    prefix: &str,
+    name: &str,
+    dims: &[usize],
+    init: Init,
+) -> Result<Var> {
+    let vb = VarBuilder::from_varmap(varmap, DType::F32, dev).pp(prefix);
     let _ = vb.get_with_hints(dims, name, init)?;
     varmap
         .data()
@@ -24,9 +31,9 @@ fn var(varmap: &VarMap, prefix: &str, name: &str, dims: &[usize], init: Init) ->
 }
 
 /// A layer `prefix.{weight [in, out], bias [out]}` of variables in `varmap`.
-fn linear(varmap: &VarMap, prefix: &str, inp: usize, out: usize) -> Result<Linear> {
-    let w = var(varmap, prefix, "weight", &[inp, out], Init::Const(0.0))?;
-    let b = var(varmap, prefix, "bias", &[out], Init::Const(0.0))?;
+fn linear(varmap: &VarMap, dev: &Device, prefix: &str, inp: usize, out: usize) -> Result<Linear> {
+    let w = var(varmap, dev, prefix, "weight", &[inp, out], Init::Const(0.0))?;
+    let b = var(varmap, dev, prefix, "bias", &[out], Init::Const(0.0))?;
     Ok(Linear::new(
         w.as_tensor().clone(),
         Some(b.as_tensor().clone()),
@@ -44,13 +51,14 @@ pub(super) struct SpectralLinear {
 }
 
 impl SpectralLinear {
-    fn new(varmap: &VarMap, prefix: &str, inp: usize, out: usize) -> Result<Self> {
-        let lin = linear(varmap, prefix, inp, out)?;
+    fn new(varmap: &VarMap, dev: &Device, prefix: &str, inp: usize, out: usize) -> Result<Self> {
+        let lin = linear(varmap, dev, prefix, inp, out)?;
         let bias = lin
             .b
             .ok_or_else(|| TraitsError::invalid("linear", "no bias"))?;
         let u = var(
             varmap,
+            dev,
             prefix,
             "sn_u",
             &[out],
@@ -104,6 +112,7 @@ pub(super) struct Mlp {
 impl Mlp {
     pub(super) fn new(
         varmap: &VarMap,
+        dev: &Device,
         prefix: &str,
         inp: usize,
         hidden: usize,
@@ -111,18 +120,18 @@ impl Mlp {
         tasks: usize,
     ) -> Result<Self> {
         let layers = vec![
-            linear(varmap, &format!("{prefix}.l0"), inp, hidden)?,
-            linear(varmap, &format!("{prefix}.l1"), hidden, hidden)?,
+            linear(varmap, dev, &format!("{prefix}.l0"), inp, hidden)?,
+            linear(varmap, dev, &format!("{prefix}.l1"), hidden, hidden)?,
         ];
         // FiLM: γ, β from the task one-hot, zero (identity modulation) at the start
         let film = if tasks > 1 {
             (0..2)
-                .map(|i| linear(varmap, &format!("{prefix}.film{i}"), tasks, 2 * hidden))
+                .map(|i| linear(varmap, dev, &format!("{prefix}.film{i}"), tasks, 2 * hidden))
                 .collect::<Result<Vec<_>>>()?
         } else {
             Vec::new()
         };
-        let head = SpectralLinear::new(varmap, &format!("{prefix}.head"), hidden, out)?;
+        let head = SpectralLinear::new(varmap, dev, &format!("{prefix}.head"), hidden, out)?;
         Ok(Self { layers, film, head })
     }
 

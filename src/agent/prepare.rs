@@ -2,7 +2,7 @@
 //! of an observation for the replay, the preparation before an update (the state normaliser
 //! fitted on the prefill, the grounder's pretraining), and the open-loop drift on a replay.
 
-use candle_core::{Device, Tensor};
+use candle_core::Tensor;
 use girl_traits::{ObsBatch, Observation};
 
 use super::Agent;
@@ -27,7 +27,7 @@ impl Agent {
         else {
             return Ok(Some(vec![0.0; layout.feature_dim]));
         };
-        let o = single(obs, layout, &Device::Cpu)?;
+        let o = single(obs, layout, self.world_model().device())?;
         let flat = |t: Option<Tensor>| -> Result<Option<Tensor>> {
             Ok(match t {
                 Some(t) => {
@@ -89,7 +89,7 @@ impl Agent {
         let mut rng = girl_traits::Noise::new(task as u64);
         let b = held.window(0, len)?;
         let b = self.normalised_batch(&b);
-        let dev = Device::Cpu;
+        let dev = self.world_model().device().clone();
         let layout = *self.layout();
         let obs = observations(&b, &layout, &dev)?;
         let c = ground(self.grounder(), &b, &obs, &layout, &dev)?.detach();

@@ -74,6 +74,9 @@ struct TrainArgs {
     /// bare string. Repeatable; an unknown PATH is an error.
     #[arg(long = "set", value_name = "PATH=VALUE")]
     set: Vec<String>,
+    /// Where the tensors live: cpu, cuda[:N] (feature `cuda`) or metal[:N] (feature `metal`).
+    #[arg(long, default_value = "cpu")]
+    device: girl::device::DeviceSpec,
     /// Hide the progress bar.
     #[arg(long)]
     quiet: bool,
@@ -117,6 +120,7 @@ fn main() -> Result<()> {
             if let Some(e) = a.eval_every {
                 cfg.eval_every = e;
             }
+            cfg.device = a.device;
             let cfg = apply_overrides(cfg, &a.set)?;
             let dir = a.run_dir.unwrap_or_else(|| {
                 PathBuf::from(format!(

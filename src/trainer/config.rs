@@ -7,6 +7,7 @@ use girl_envs::EnvOptions;
 use girl_traits::{Env, Error as TraitsError};
 use serde::{Deserialize, Serialize};
 
+use crate::device::DeviceSpec;
 use crate::presets::{AgentConfig, EnvSpec, Preset, Size};
 use crate::{Error, Result};
 
@@ -29,11 +30,12 @@ const FIXED_BY_FLAGS: [(&str, &str); 7] = [
 /// The settings a resumed run may change (`girl train` on an existing run directory with other
 /// flags or `--set`s): the length of the run, evaluation and checkpoint cadence, logging, and
 /// the optimisers' learning rates, gradient clips and the entropy bonus, which act from the next
-/// update on. Everything else (shapes, the env, seeds, the replay, the trust region, the loss)
+/// update on, and the device. Everything else (shapes, the env, seeds, the replay, the trust region, the loss)
 /// would silently make another run out of the saved one, so it is refused with the list of
 /// differences.
-pub const RESUME_SAFE: [&str; 12] = [
+pub const RESUME_SAFE: [&str; 13] = [
     "steps",
+    "device",
     "eval_every",
     "eval_episodes",
     "checkpoint_every",
@@ -87,6 +89,10 @@ pub struct RunConfig {
     /// pretraining ignore it).
     #[serde(default)]
     pub grounder_pretrain_steps: usize,
+    /// Where the tensors live (`cpu`, `cuda:N`, `metal:N`; [`crate::device`]). A resume may
+    /// change it: a checkpoint written on one device loads on another.
+    #[serde(default)]
+    pub device: DeviceSpec,
     /// The agent.
     pub agent: AgentConfig,
 }
@@ -121,12 +127,19 @@ impl RunConfig {
             log_every: 25,
             dfm_horizon: if paper { 1000 } else { 50 },
             grounder_pretrain_steps: if paper { 50_000 } else { 500 },
+            device: DeviceSpec::Cpu,
             agent,
         })
     }
 
     /// Rejects nonsense before a run starts.
     pub fn validate(&self) -> Result<()> {
+        if !self.device.built() {
+            return Err(Error::DeviceUnavailable {
+                device: self.device.to_string(),
+                feature: self.device.feature().unwrap_or("none"),
+            });
+        }
         self.agent.validate()?;
         self.env_options.validate()?;
         if self.batch == 0
@@ -422,6 +435,19 @@ mod tests {
         assert!(err(&["agent.replay.capacity=10", "seq=32"]).contains("cannot hold one sequence"));
         let e = set(&["agent.rssm.deter=1000000000"]).unwrap_err();
         assert!(matches!(e, Error::TooLarge { .. }), "{e}");
+        if !cfg!(feature = "cuda") {
+            let e = set(&["device=cuda:1"]).unwrap_err();
+            assert!(
+                matches!(
+                    e,
+                    Error::DeviceUnavailable {
+                        feature: "cuda",
+                        ..
+                    }
+                ),
+                "{e}"
+            );
+        }
         let e = set(&["batch=100000000000"]).unwrap_err();
         assert!(matches!(e, Error::TooLarge { .. }), "{e}");
         assert!(e.to_string().contains("too large"), "{e}");
