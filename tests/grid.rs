@@ -115,3 +115,60 @@ fn a_failed_cell_is_recorded_and_the_shard_goes_on() {
     assert_eq!(listed, o.failures);
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// When `GIRL_GRID_SHARD=I/N` and `GIRL_GRID_OUT=DIR` are set, runs shard I of N of [`tiny`]
+/// into DIR, as one process of a cluster's job array would; otherwise does nothing. The test
+/// below starts this test binary once per shard.
+#[test]
+fn shard_worker() {
+    let (Ok(shard), Ok(out)) = (
+        std::env::var("GIRL_GRID_SHARD"),
+        std::env::var("GIRL_GRID_OUT"),
+    ) else {
+        return;
+    };
+    let (i, n) = shard.split_once('/').unwrap();
+    let o = run(
+        &tiny(),
+        std::path::Path::new(&out),
+        (i.parse().unwrap(), n.parse().unwrap()),
+        true,
+    )
+    .unwrap();
+    assert!(o.failures.is_empty(), "{:?}", o.failures);
+}
+
+/// Shards run as separate processes at the same time (as `scripts/slurm/grid.sbatch`'s array
+/// tasks do) write into one directory, and one report merges them.
+#[test]
+fn shards_in_separate_processes_merge_into_one_report() {
+    let out = tmp("processes");
+    let me = std::env::current_exe().unwrap();
+    let children: Vec<_> = (0..2)
+        .map(|i| {
+            std::process::Command::new(&me)
+                .args(["--exact", "shard_worker", "--test-threads", "1"])
+                .env("GIRL_GRID_SHARD", format!("{i}/2"))
+                .env("GIRL_GRID_OUT", &out)
+                .env("CANDLE_NUM_THREADS", "1")
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for c in children {
+        let o = c.wait_with_output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let bs = Bootstrap {
+        reps: 200,
+        seed: 0,
+        ..Bootstrap::default()
+    };
+    let rep = report(&out, &bs).unwrap();
+    assert_eq!(rep.done, (4, 4), "both shards' cells are in the report");
+    let scores = ScoreSet::from_path(out.join("SCORES.json")).unwrap();
+    assert_eq!(scores.len(), 2);
+    let _ = std::fs::remove_dir_all(&out);
+}
