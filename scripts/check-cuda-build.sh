@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Checks that the `cuda` feature compiles on a machine without a GPU: installs nvcc, the CUDA
-# runtime headers, cuBLAS and cuRAND from PyPI's NVIDIA wheels into .venv-cuda (no root, no
-# system CUDA), then builds the `girl` binary and the examples with --features cuda for compute
+# runtime headers, cuBLAS and cuRAND from PyPI's NVIDIA wheels (CUDA 13) into .venv-cuda (no
+# root, no system CUDA), then builds the `girl` binary and the examples with --features cuda for compute
 # capability $CUDA_COMPUTE_CAP (default 90, an H100). Not part of .ci/run (it downloads about
 # 1 GB and compiles candle's CUDA kernels); docs/agent.md ("Devices") records its last result.
 #
@@ -14,29 +14,37 @@ venv=.venv-cuda
 if [ ! -x "$venv/bin/python" ]; then
     python3 -m venv "$venv"
 fi
+# PyPI's CUDA 12 nvcc wheel (nvidia-cuda-nvcc-cu12) ships ptxas only; the CUDA 13 wheels ship
+# the whole compiler and share one root, nvidia/cu13 (bin/, include/, lib/)
 "$venv/bin/pip" install -q --disable-pip-version-check \
-    "nvidia-cuda-nvcc-cu12==12.*" "nvidia-cuda-runtime-cu12==12.*" \
-    "nvidia-cublas-cu12==12.*" "nvidia-curand-cu12==12.*" "nvidia-cuda-cccl-cu12==12.*"
+    "nvidia-cuda-nvcc==13.*" "nvidia-cuda-runtime==13.*" "nvidia-cublas==13.*" \
+    "nvidia-curand" "nvidia-cuda-cccl==13.*" "nvidia-cuda-crt==13.*" "nvidia-nvvm==13.*"
 site=$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')
-nv="$site/nvidia"
-# one CUDA root as the build scripts expect it: bin/nvcc, include/, lib64/ (the wheels split
-# them by component)
-root="$PWD/$venv/cuda-root"
-rm -rf "$root" && mkdir -p "$root/bin" "$root/include" "$root/lib64"
-for comp in cuda_nvcc cuda_runtime cublas curand cuda_cccl; do
-    [ -d "$nv/$comp/bin" ] && ln -sf "$nv/$comp/bin/"* "$root/bin/"
-    [ -d "$nv/$comp/include" ] && cp -rs "$nv/$comp/include/." "$root/include/" 2>/dev/null || true
-    [ -d "$nv/$comp/lib" ] && ln -sf "$nv/$comp/lib/"* "$root/lib64/"
-done
+root="$site/nvidia/cu13"
+[ -x "$root/bin/nvcc" ] || { echo "no nvcc under $root" >&2; exit 1; }
 # the wheels ship versioned libraries only: the unversioned names the linker looks for
-for lib in "$root/lib64/"*.so.*; do
+for lib in "$root/lib/"*.so.*; do
     base="${lib%%.so.*}.so"
     [ -e "$base" ] || ln -s "$(basename "$lib")" "$base"
 done
-[ -d "$nv/cuda_nvcc/nvvm" ] && ln -sfn "$nv/cuda_nvcc/nvvm" "$root/nvvm"
+[ -e "$root/lib64" ] || ln -s lib "$root/lib64"
 export CUDA_ROOT="$root" CUDA_PATH="$root" CUDA_HOME="$root"
+# cudarc knows CUDA up to 13.4; the 13.x headers and libraries keep its API
+export CUDARC_CUDA_VERSION="${CUDARC_CUDA_VERSION:-13040}"
 export PATH="$root/bin:$PATH"
-export LIBRARY_PATH="$root/lib64:${LIBRARY_PATH:-}" LD_LIBRARY_PATH="$root/lib64:${LD_LIBRARY_PATH:-}"
+export LIBRARY_PATH="$root/lib:${LIBRARY_PATH:-}" LD_LIBRARY_PATH="$root/lib:${LD_LIBRARY_PATH:-}"
+# libcuda.so comes with the GPU driver, not the toolkit: on a machine without one, link against a
+# stub that defines every driver function cudarc binds (no-ops, never run here)
+stubs="$PWD/$venv/cuda-stubs"
+if [ ! -e "$stubs/libcuda.so" ]; then
+    mkdir -p "$stubs"
+    cargo fetch -q
+    sys=$(ls -d "${CARGO_HOME:-$HOME/.cargo}"/registry/src/*/cudarc-*/src/driver/sys | sort -V | tail -1)
+    grep -ohE 'load::<_F>\("[A-Za-z0-9_]+"\)' "$sys/mod.rs" | sed -E 's/.*\("([^"]+)"\).*/void \1(void) {}/' |
+        sort -u > "$stubs/libcuda.c"
+    cc -shared -fPIC -o "$stubs/libcuda.so" -Wl,-soname,libcuda.so.1 "$stubs/libcuda.c"
+fi
+export LIBRARY_PATH="$stubs:$LIBRARY_PATH"
 nvcc --version | tail -2
 echo "== cargo build --release --features cuda (compute capability $CUDA_COMPUTE_CAP)"
 cargo build --release --features cuda --bin girl --examples
