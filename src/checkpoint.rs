@@ -166,7 +166,9 @@ impl CheckpointStore {
         });
         check_format(&tpath, format)?;
         if let Some(info) = &info {
-            crate::checksum::verify(&tpath, &bytes, info)?;
+            let st = safetensors::SafeTensors::deserialize(&bytes)
+                .map_err(|e| Error::corrupt(&tpath, e.to_string()))?;
+            crate::checksum::verify(&tpath, &st, info)?;
         }
         let spath = dir.join("state.json");
         let sbytes = read(&spath)?;

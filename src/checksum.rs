@@ -77,11 +77,13 @@ pub(crate) fn read(
     Ok((info, meta))
 }
 
-/// Checks every tensor payload of the safetensors file `bytes` (read from `path`) against the
+/// Checks every tensor payload of the safetensors file `st` (read from `path`) against the
 /// checksums `info` records: every tensor must have one, and match it.
-pub(crate) fn verify(path: &Path, bytes: &[u8], info: &FileInfo) -> Result<()> {
-    let st = safetensors::SafeTensors::deserialize(bytes)
-        .map_err(|e| Error::corrupt(path, e.to_string()))?;
+pub(crate) fn verify(
+    path: &Path,
+    st: &safetensors::SafeTensors<'_>,
+    info: &FileInfo,
+) -> Result<()> {
     for (name, view) in st.tensors() {
         let Some(want) = info.crc32.get(&name) else {
             return Err(Error::corrupt(

@@ -79,6 +79,18 @@ pub fn read(path: &Path) -> Result<Vec<u8>> {
     fs::read(path).map_err(|e| Error::io(path, e))
 }
 
+/// Reads a JSON file; a file that does not parse is [`Error::Corrupt`] naming it.
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    serde_json::from_slice(&read(path)?).map_err(|e| Error::corrupt(path, e.to_string()))
+}
+
+/// Writes `value` as pretty JSON with [`atomic_write`].
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
+    let json = serde_json::to_vec_pretty(value)
+        .map_err(|e| girl_traits::Error::external(format!("encoding {}", path.display()), e))?;
+    atomic_write(path, &json)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

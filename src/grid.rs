@@ -18,7 +18,7 @@ use girl_traits::Error as TraitsError;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
-use crate::fsio::{atomic_write, read};
+use crate::fsio::{read_json, write_json};
 use crate::presets::{Preset, Size};
 use crate::trainer::{RunConfig, Trainer};
 use crate::{Error, Result};
@@ -161,8 +161,7 @@ impl GridSpec {
         self.validate()?;
         let path = out.join("grid.json");
         if path.exists() {
-            let saved: GridSpec = serde_json::from_slice(&read(&path)?)
-                .map_err(|e| Error::corrupt(&path, e.to_string()))?;
+            let saved: GridSpec = read_json(&path)?;
             if &saved != self {
                 return Err(Error::corrupt(
                     &path,
@@ -172,14 +171,12 @@ impl GridSpec {
             return Ok(());
         }
         std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-        let json = serde_json::to_vec_pretty(self).map_err(|e| TraitsError::external("grid", e))?;
-        atomic_write(&path, &json)
+        write_json(&path, self)
     }
 
     /// Loads `out/grid.json`.
     pub fn load(out: &Path) -> Result<Self> {
-        let path = out.join("grid.json");
-        serde_json::from_slice(&read(&path)?).map_err(|e| Error::corrupt(&path, e.to_string()))
+        read_json(&out.join("grid.json"))
     }
 }
 
@@ -188,7 +185,7 @@ fn result_path(run_dir: &Path) -> PathBuf {
 }
 
 fn load_result(path: &Path) -> Result<CellResult> {
-    serde_json::from_slice(&read(path)?).map_err(|e| Error::corrupt(path, e.to_string()))
+    read_json(path)
 }
 
 /// Runs (or resumes) one cell and writes its `result.json` atomically; a finished cell is read
@@ -221,8 +218,7 @@ pub fn run_cell(spec: &GridSpec, out: &Path, cell: &Cell, quiet: bool) -> Result
         success_rate: eval.get("success_rate").copied(),
         dfm,
     };
-    let json = serde_json::to_vec_pretty(&result).map_err(|e| TraitsError::external("grid", e))?;
-    atomic_write(&rpath, &json)?;
+    write_json(&rpath, &result)?;
     Ok(result)
 }
 
@@ -258,10 +254,7 @@ pub fn failures(spec: &GridSpec, out: &Path) -> Result<Vec<CellFailure>> {
     for c in spec.cells() {
         let p = failure_path(&spec.run_dir(out, &c));
         if p.exists() {
-            v.push(
-                serde_json::from_slice(&read(&p)?)
-                    .map_err(|e| Error::corrupt(&p, e.to_string()))?,
-            );
+            v.push(read_json(&p)?);
         }
     }
     Ok(v)
@@ -325,9 +318,7 @@ pub fn run(
                     seed: cell.seed,
                     error: e.to_string(),
                 };
-                let json =
-                    serde_json::to_vec_pretty(&f).map_err(|e| TraitsError::external("grid", e))?;
-                atomic_write(&fpath, &json)?;
+                write_json(&fpath, &f)?;
                 outcome.failures.push(f);
             }
         }

@@ -18,7 +18,7 @@ use crate::actor_critic::ActorCritic;
 use crate::agent::{Agent, AgentParts, AgentState};
 use crate::checkpoint::CheckpointStore;
 use crate::episode::{run_episode, PolicyMode};
-use crate::fsio::atomic_write;
+use crate::fsio::{read_json, write_json};
 use crate::lock::RunLock;
 use crate::replay::{Batch, Replay, StepLayout};
 use crate::{Error, Result};
@@ -129,6 +129,11 @@ enum Access {
     ReadOnly,
 }
 
+/// Where task `t`'s replay lives in the run directory `dir`.
+fn replay_dir(dir: &Path, t: usize) -> PathBuf {
+    dir.join("replay").join(format!("task-{t}"))
+}
+
 fn layout_of(env: &dyn Env) -> StepLayout {
     let o = env.observation_space();
     StepLayout {
@@ -165,8 +170,8 @@ fn build_agent(cfg: &RunConfig, mut layout: StepLayout, tasks: usize) -> Result<
 }
 
 impl Trainer {
-    /// Opens `dir` as its one writer: resumes the run saved there (its `config.json` must match
-    /// `cfg` in everything but `steps`), or starts a new one and saves `cfg`. A directory another
+    /// Opens `dir` as its one writer: resumes the run saved there (its `config.json` may differ
+    /// from `cfg` only in [`RESUME_SAFE`]), or starts a new one and saves `cfg`. A directory another
     /// running process has open is refused with [`Error::Locked`].
     pub fn open(dir: &Path, cfg: RunConfig) -> Result<Self> {
         Self::open_with(dir, cfg, Access::Train)
@@ -178,8 +183,7 @@ impl Trainer {
     /// The directory must hold a checkpoint.
     pub fn resume(dir: &Path) -> Result<Self> {
         let cpath = dir.join("config.json");
-        let cfg: RunConfig = serde_json::from_slice(&crate::fsio::read(&cpath)?)
-            .map_err(|e| Error::corrupt(&cpath, e.to_string()))?;
+        let cfg: RunConfig = read_json(&cpath)?;
         if !CheckpointStore::new(dir, 2).exists() {
             return Err(Error::corrupt(
                 dir.join("checkpoints"),
@@ -202,10 +206,9 @@ impl Trainer {
         let cpath = dir.join("config.json");
         let resuming = cpath.exists();
         if resuming && writer {
-            let saved: RunConfig = serde_json::from_slice(&crate::fsio::read(&cpath)?)
-                .map_err(|e| Error::corrupt(&cpath, e.to_string()))?;
-            if let Err(diff) = cfg.check_resume(&saved) {
-                return Err(Error::corrupt(
+            let saved: RunConfig = read_json(&cpath)?;
+            let changed = cfg.check_resume(&saved).map_err(|diff| {
+                Error::corrupt(
                     &cpath,
                     format!(
                         "the run directory holds a different run: {} differ{} from it (a resume may change only {}); pick another --run-dir",
@@ -213,18 +216,14 @@ impl Trainer {
                         if diff.len() == 1 { "s" } else { "" },
                         config::RESUME_SAFE.join(", ")
                     ),
-                ));
-            }
-            let changed = cfg.differences(&saved);
+                )
+            })?;
             if !changed.is_empty() {
                 eprintln!("note: resuming with new {}", changed.join(", "));
             }
         }
         if writer {
-            atomic_write(
-                &cpath,
-                &serde_json::to_vec_pretty(&cfg).map_err(|e| TraitsError::external("config", e))?,
-            )?;
+            write_json(&cpath, &cfg)?;
         }
         let opts = &cfg.env_options;
         let envs = cfg
@@ -249,15 +248,11 @@ impl Trainer {
         let tasks = envs.len();
         let mut agent = build_agent(&cfg, layout, tasks)?;
         let layout = *agent.layout();
-        let per_task =
-            girl_traits::Error::invalid("replay", "capacity smaller than the number of tasks");
+        // one ring per task (validate checked that each holds a sequence)
         let rcfg = crate::replay::ReplayConfig {
-            capacity: (cfg.agent.replay.capacity / tasks).max(1),
+            capacity: cfg.agent.replay.capacity / tasks,
             ..cfg.agent.replay.clone()
         };
-        if rcfg.capacity < cfg.seq {
-            return Err(per_task.into());
-        }
         let store = CheckpointStore::new(dir, 2);
         let mut replays = Vec::with_capacity(tasks);
         let mut state = LoopState {
@@ -285,7 +280,7 @@ impl Trainer {
                 for t in 0..tasks {
                     if writer {
                         replays.push(Replay::load_at(
-                            &dir.join(format!("replay/task-{t}")),
+                            &replay_dir(dir, t),
                             layout,
                             rcfg.clone(),
                             state.replay_totals.get(t).copied(),
@@ -520,7 +515,7 @@ impl Trainer {
     /// every replay file it names.
     fn checkpoint(&mut self) -> Result<()> {
         for (t, r) in self.replays.iter_mut().enumerate() {
-            r.save(&self.dir.join(format!("replay/task-{t}")))?;
+            r.save(&replay_dir(&self.dir, t))?;
         }
         self.state.action_noise = self.action_noise.state();
         self.state.sample_noise = self.sample_noise.state();
@@ -529,7 +524,7 @@ impl Trainer {
         self.store
             .save(self.state.env_step, &self.agent.tensors()?, &self.state)?;
         for (t, r) in self.replays.iter().enumerate() {
-            r.prune(&self.dir.join(format!("replay/task-{t}")))?;
+            r.prune(&replay_dir(&self.dir, t))?;
         }
         Ok(())
     }

@@ -99,24 +99,17 @@ impl Rssm {
         cond: &Tensor,
         noise: &mut Noise,
     ) -> Result<(Tensor, DiagGaussian)> {
-        let pick = match self.cfg.imagine_member {
+        let choice = self.cfg.imagine_member;
+        if self.cfg.ensemble == 1 || choice == MemberChoice::MomentMatched {
             // one member, or a Gaussian of all K: the members' graph is the latent's
-            _ if self.cfg.ensemble == 1 => {
-                let members = prior.members_at(h, cond)?;
-                let z = self.sample_members(&members, noise)?;
-                return Ok((z, members.detach()));
-            }
-            MemberChoice::MomentMatched => {
-                let members = prior.members_at(h, cond)?;
-                let z = self.sample_members(&members, noise)?;
-                return Ok((z, members.detach()));
-            }
-            choice => choice,
-        };
+            let members = prior.members_at(h, cond)?;
+            let z = self.sample_members(&members, noise)?;
+            return Ok((z, members.detach()));
+        }
         let members = prior.members_at(&h.detach(), &cond.detach())?;
         let (k, n, d) = members.mean().dims3()?;
         let eps = noise.randn((n, d), DType::F32, &self.device)?;
-        let pick: Vec<usize> = match pick {
+        let pick: Vec<usize> = match choice {
             MemberChoice::Member { k: j } => vec![j; n],
             _ => (0..n).map(|_| noise.rng().random_range(0..k)).collect(),
         };

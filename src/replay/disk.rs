@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{Columns, Replay, ReplayConfig, StepLayout, StepRecord};
 use crate::checksum::FileInfo;
-use crate::fsio::{atomic_write, read};
+use crate::fsio::{atomic_write, read, read_json, write_json};
 use crate::{Error, Result};
 
 /// The chunk format this build writes and reads: columns `states`, `pixels`, `actions`,
@@ -124,9 +124,7 @@ impl Replay {
             chunk_steps: self.config.chunk_steps,
             total: self.total,
         };
-        let json = serde_json::to_vec_pretty(&manifest)
-            .map_err(|e| TraitsError::external("replay manifest", e))?;
-        atomic_write(&dir.join("manifest.json"), &json)
+        write_json(&dir.join("manifest.json"), &manifest)
     }
 
     /// Deletes from `dir` what loading this replay's position does not read: chunks that fell
@@ -172,8 +170,7 @@ impl Replay {
         total: Option<u64>,
     ) -> Result<Self> {
         let mpath = dir.join("manifest.json");
-        let mut manifest: Manifest = serde_json::from_slice(&read(&mpath)?)
-            .map_err(|e| Error::corrupt(&mpath, e.to_string()))?;
+        let mut manifest: Manifest = read_json(&mpath)?;
         if let Some(total) = total {
             manifest.total = total;
         }
@@ -248,7 +245,7 @@ impl Replay {
                         ),
                     ));
                 }
-                crate::checksum::verify(path, &bytes, info)?;
+                crate::checksum::verify(path, &st, info)?;
                 info.first_row
             }
             None => meta.get("first_row").and_then(|s| s.parse().ok()),

@@ -160,12 +160,19 @@ impl RunConfig {
             )
             .into());
         }
-        if self.agent.replay.capacity < self.seq {
+        // multi-task runs split the capacity into one ring per task
+        let (capacity, tasks) = (self.agent.replay.capacity, self.task_ids()?.len());
+        if capacity / tasks < self.seq {
+            let split = if tasks > 1 {
+                format!(" split over {tasks} tasks ({} each)", capacity / tasks)
+            } else {
+                String::new()
+            };
             return Err(TraitsError::invalid(
                 "agent.replay.capacity",
                 format!(
-                    "{} steps cannot hold one sequence of seq = {}",
-                    self.agent.replay.capacity, self.seq
+                    "{capacity} steps{split} cannot hold one sequence of seq = {}",
+                    self.seq
                 ),
             )
             .into());
@@ -298,17 +305,17 @@ impl RunConfig {
     }
 
     /// Checks that a resume with `self` may continue the run saved with `saved`: every
-    /// difference must be one of [`RESUME_SAFE`]; the error lists the others.
-    pub fn check_resume(&self, saved: &RunConfig) -> std::result::Result<(), Vec<String>> {
-        let unsafe_: Vec<String> = self
+    /// difference must be one of [`RESUME_SAFE`]. Returns the differences (all safe); the error
+    /// lists the others.
+    pub fn check_resume(&self, saved: &RunConfig) -> std::result::Result<Vec<String>, Vec<String>> {
+        let (safe, refused): (Vec<String>, Vec<String>) = self
             .differences(saved)
             .into_iter()
-            .filter(|p| !RESUME_SAFE.contains(&p.as_str()))
-            .collect();
-        if unsafe_.is_empty() {
-            Ok(())
+            .partition(|p| RESUME_SAFE.contains(&p.as_str()));
+        if refused.is_empty() {
+            Ok(safe)
         } else {
-            Err(unsafe_)
+            Err(refused)
         }
     }
 
@@ -419,7 +426,10 @@ mod tests {
             "eval_every=7",
         ])
         .unwrap();
-        assert!(ok.check_resume(&saved).is_ok());
+        assert_eq!(
+            ok.check_resume(&saved).unwrap(),
+            vec!["agent.actor_critic.actor_lr", "eval_every", "steps"]
+        );
         let bad = set(&["batch=3", "agent.rssm.deter=96", "log_every=2"]).unwrap();
         let diff = bad.check_resume(&saved).unwrap_err();
         assert_eq!(
@@ -433,6 +443,24 @@ mod tests {
     fn settings_that_cannot_run_are_refused_at_open() {
         assert!(err(&["dfm_horizon=0"]).contains("dfm_horizon"));
         assert!(err(&["agent.replay.capacity=10", "seq=32"]).contains("cannot hold one sequence"));
+        // a multi-task run keeps one ring per task: each must hold a sequence
+        let suite = RunConfig::new(
+            "suite:native",
+            EnvOptions::default(),
+            Preset::Girl,
+            Size::Small,
+            0,
+            None,
+        )
+        .unwrap();
+        let e = suite
+            .with_overrides(&["agent.replay.capacity=40".into(), "seq=32".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("split over") && e.contains("cannot hold one sequence"),
+            "{e}"
+        );
         let e = set(&["agent.rssm.deter=1000000000"]).unwrap_err();
         assert!(matches!(e, Error::TooLarge { .. }), "{e}");
         if !cfg!(feature = "cuda") {
