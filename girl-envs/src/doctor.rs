@@ -6,8 +6,10 @@
 //! the crate was built with the `gymnasium` feature.
 
 use std::fmt;
+use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
 /// The Python packages the bridge pins (DESIGN.md decision 4), as `(pip name, version,
 /// import name)`.
@@ -143,18 +145,73 @@ fn python_in(venv: &Path) -> PathBuf {
 }
 
 fn run_py(python: &Path, code: &str, envs: &[(&str, &str)]) -> Result<String, String> {
+    run_py_within(python, code, envs, crate::default_bridge_timeout())
+}
+
+/// Runs `code` in a child interpreter; a child still running at `deadline` is killed and the
+/// call is an error saying so (a GL probe can hang in a broken driver).
+fn run_py_within(
+    python: &Path,
+    code: &str,
+    envs: &[(&str, &str)],
+    deadline: Duration,
+) -> Result<String, String> {
     let mut cmd = Command::new(python);
-    cmd.arg("-c").arg(code);
+    cmd.arg("-c")
+        .arg(code)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
     for (k, v) in envs {
         cmd.env(k, v);
     }
-    match cmd.output() {
-        Ok(o) if o.status.success() => Ok(String::from_utf8_lossy(&o.stdout).trim().to_string()),
-        Ok(o) => {
-            let err = String::from_utf8_lossy(&o.stderr);
-            Err(err.lines().last().unwrap_or("failed").trim().to_string())
+    let mut child = cmd.spawn().map_err(|e| e.to_string())?;
+    let drain = |pipe: Option<Box<dyn Read + Send>>| {
+        std::thread::spawn(move || {
+            let mut buf = Vec::new();
+            if let Some(mut p) = pipe {
+                let _ = p.read_to_end(&mut buf);
+            }
+            String::from_utf8_lossy(&buf).into_owned()
+        })
+    };
+    let out = drain(
+        child
+            .stdout
+            .take()
+            .map(|p| Box::new(p) as Box<dyn Read + Send>),
+    );
+    let err = drain(
+        child
+            .stderr
+            .take()
+            .map(|p| Box::new(p) as Box<dyn Read + Send>),
+    );
+    let start = Instant::now();
+    let status = loop {
+        match child.try_wait() {
+            Ok(Some(status)) => break status,
+            Ok(None) if start.elapsed() >= deadline => {
+                let _ = child.kill();
+                let _ = child.wait();
+                return Err(format!(
+                    "the Python child did not finish within {:.1} s and was killed ({} sets the deadline)",
+                    deadline.as_secs_f64(),
+                    crate::BRIDGE_TIMEOUT_VAR
+                ));
+            }
+            Ok(None) => std::thread::sleep(Duration::from_millis(10)),
+            Err(e) => return Err(e.to_string()),
         }
-        Err(e) => Err(e.to_string()),
+    };
+    let (out, err) = (
+        out.join().unwrap_or_default(),
+        err.join().unwrap_or_default(),
+    );
+    if status.success() {
+        Ok(out.trim().to_string())
+    } else {
+        Err(err.lines().last().unwrap_or("failed").trim().to_string())
     }
 }
 
@@ -260,6 +317,28 @@ pub fn doctor() -> DoctorReport {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_hung_child_interpreter_is_killed_at_its_deadline() {
+        let py = Path::new("python3");
+        if run_py_within(py, "print(1)", &[], Duration::from_secs(60)).as_deref() != Ok("1") {
+            eprintln!("no python3 on PATH; skipped");
+            return;
+        }
+        let t = Instant::now();
+        let e = run_py_within(
+            py,
+            "import time; time.sleep(30)",
+            &[],
+            Duration::from_millis(300),
+        )
+        .unwrap_err();
+        assert!(t.elapsed() < Duration::from_secs(10), "{:?}", t.elapsed());
+        assert!(e.contains("did not finish within 0.3 s"), "{e}");
+        // a failing child still reports its last stderr line
+        let e = run_py_within(py, "raise SystemExit('boom')", &[], Duration::from_secs(60));
+        assert_eq!(e, Err("boom".into()));
+    }
 
     #[test]
     fn a_missing_venv_is_reported_with_fixes() {

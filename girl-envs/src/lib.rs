@@ -37,7 +37,7 @@ pub mod render;
 pub use doctor::{doctor, DoctorReport};
 pub use error::{EnvError, Result};
 pub use native::NativeEnv;
-pub use options::{Distractor, EnvOptions, ObsMode};
+pub use options::{default_bridge_timeout, Distractor, EnvOptions, ObsMode, BRIDGE_TIMEOUT_VAR};
 pub use registry::{
     known_ids, make, make_native, make_vec, native_task, suite, BoxedEnv, Suite, ADROIT_IDS,
     DMC_DISTRACTOR_IDS, DMC_IDS, MT10_IDS, NATIVE_IDS, SUITES,

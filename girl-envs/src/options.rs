@@ -77,6 +77,26 @@ pub struct EnvOptions {
     pub max_episode_steps: Option<usize>,
     /// Distractor backgrounds for pixel observations.
     pub distractor: Distractor,
+    /// The deadline, in seconds, of one call into the Python bridge (building the env, `reset`,
+    /// `step`, `close`); `None` is [`default_bridge_timeout`] (`GIRL_BRIDGE_TIMEOUT_S`, else
+    /// 300 s). A call past it is `Error::Env` naming the call; native envs ignore it.
+    pub bridge_timeout_s: Option<f64>,
+}
+
+/// The variable that sets the bridge's default per-call deadline in seconds
+/// ([`default_bridge_timeout`]).
+pub const BRIDGE_TIMEOUT_VAR: &str = "GIRL_BRIDGE_TIMEOUT_S";
+
+/// The bridge's per-call deadline when [`EnvOptions::bridge_timeout_s`] is `None`, and the
+/// deadline of the bridge's own calls (loading the module, `with_python`, the GL probe in a
+/// child process): `GIRL_BRIDGE_TIMEOUT_S` if it is a positive number of seconds, else 300 s.
+pub fn default_bridge_timeout() -> std::time::Duration {
+    std::env::var(BRIDGE_TIMEOUT_VAR)
+        .ok()
+        .and_then(|v| v.trim().parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .map(std::time::Duration::from_secs_f64)
+        .unwrap_or(std::time::Duration::from_secs(300))
 }
 
 impl Default for EnvOptions {
@@ -88,6 +108,7 @@ impl Default for EnvOptions {
             action_repeat: 1,
             max_episode_steps: None,
             distractor: Distractor::None,
+            bridge_timeout_s: None,
         }
     }
 }
@@ -115,6 +136,14 @@ impl EnvOptions {
         }
     }
 
+    /// The bridge's per-call deadline for envs built with these options.
+    pub fn bridge_timeout(&self) -> std::time::Duration {
+        self.bridge_timeout_s
+            .filter(|s| s.is_finite() && *s > 0.0)
+            .map(std::time::Duration::from_secs_f64)
+            .unwrap_or_else(default_bridge_timeout)
+    }
+
     /// Rejects nonsense before an env is built.
     pub fn validate(&self) -> Result<()> {
         let bad = |what: &str, reason: String| -> Result<()> {
@@ -136,6 +165,15 @@ impl EnvOptions {
                 "action_repeat",
                 format!("{} is outside 1..=1000", self.action_repeat),
             );
+        }
+        if let Some(t) = self.bridge_timeout_s {
+            // 10⁶ s is beyond any real call and keeps Duration::from_secs_f64 far from overflow
+            if !(t.is_finite() && t > 0.0 && t <= 1e6) {
+                return bad(
+                    "bridge_timeout_s",
+                    format!("{t} is not in (0, 10⁶] seconds"),
+                );
+            }
         }
         if self.max_episode_steps == Some(0) {
             return bad("max_episode_steps", "must be at least 1".into());

@@ -43,6 +43,7 @@ fn every_native_task_passes_check_env_with_pixels_and_action_repeat() {
             action_repeat: 2,
             max_episode_steps: Some(6),
             distractor: Distractor::Procedural { moving: true },
+            bridge_timeout_s: None,
         };
         check_env(|| make_native(id, &opts).unwrap(), 2).unwrap_or_else(|e| panic!("{id}: {e}"));
     }

@@ -30,12 +30,13 @@ const FIXED_BY_FLAGS: [(&str, &str); 7] = [
 /// The settings a resumed run may change (`girl train` on an existing run directory with other
 /// flags or `--set`s): the length of the run, evaluation and checkpoint cadence, logging, and
 /// the optimisers' learning rates, gradient clips and the entropy bonus, which act from the next
-/// update on, and the device. Everything else (shapes, the env, seeds, the replay, the trust region, the loss)
+/// update on, the device, and the Python bridge's per-call deadline. Everything else (shapes, the env, seeds, the replay, the trust region, the loss)
 /// would silently make another run out of the saved one, so it is refused with the list of
 /// differences.
-pub const RESUME_SAFE: [&str; 13] = [
+pub const RESUME_SAFE: [&str; 14] = [
     "steps",
     "device",
+    "env_options.bridge_timeout_s",
     "eval_every",
     "eval_episodes",
     "checkpoint_every",

@@ -13,9 +13,12 @@
 //! `reset(seed)` / `step(action)` returning float32 state, uint8 frames and plain scalars.
 //! All Python runs on one dedicated thread (see [`with_python`]).
 
+use std::cell::Cell;
 use std::ffi::CString;
-use std::sync::mpsc::{channel, Sender};
+use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
+use std::sync::mpsc::{channel, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex, Once, OnceLock};
+use std::time::Duration;
 
 use numpy::{PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods};
 use pyo3::prelude::*;
@@ -40,6 +43,35 @@ type Job = Box<dyn FnOnce(Python<'_>) + Send>;
 static WORKER: OnceLock<Mutex<Sender<Job>>> = OnceLock::new();
 static MODULE: OnceLock<std::result::Result<Py<PyModule>, String>> = OnceLock::new();
 static ENV_SETUP: Once = Once::new();
+/// The call the Python thread is running now (its number and label), and the number of a call
+/// that passed its deadline while running: while both are the same call, new calls fail at once
+/// instead of queueing behind it.
+static RUNNING: Mutex<Running> = Mutex::new(Running {
+    now: None,
+    late: None,
+});
+static NEXT_CALL: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    /// Set on the Python thread: a bridge call from inside a bridge call would wait for itself.
+    static ON_PYTHON_THREAD: Cell<bool> = const { Cell::new(false) };
+}
+
+/// What the Python thread runs (see [`RUNNING`]).
+struct Running {
+    /// The call running now: its number and label.
+    now: Option<(u64, String)>,
+    /// The number of a call that passed its deadline while running.
+    late: Option<u64>,
+}
+
+const QUEUED: u8 = 0;
+const STARTED: u8 = 1;
+const CANCELLED: u8 = 2;
+
+fn running() -> std::sync::MutexGuard<'static, Running> {
+    RUNNING.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 /// Picks `MUJOCO_GL` and `VIRTUAL_ENV` before the interpreter starts (Python copies the
 /// environment at start-up, so later changes would not reach `os.environ`).
@@ -65,26 +97,71 @@ fn setup_environment() {
     });
 }
 
-fn dead(context: &str) -> Error {
+fn bridge_error(context: &str, message: String) -> Error {
     Error::Env {
         env: context.to_string(),
         step: 0,
-        message: "the embedded Python interpreter is gone (its thread died); restart the process"
-            .into(),
+        message,
     }
 }
 
-/// Runs `f` on the Python thread and waits for its result; `Err` if the interpreter is gone.
+fn dead(context: &str) -> Error {
+    bridge_error(
+        context,
+        "the embedded Python interpreter is gone (its thread died); restart the process".into(),
+    )
+}
+
+/// Runs `f` on the Python thread and waits for its result, at most `deadline`.
+///
+/// `call` names the call in errors (`step`, `reset`, ...). Errors, all `Error::Env` naming
+/// `context`: the interpreter is gone; the call came from the Python thread itself (a bridge
+/// call inside a bridge call, which would wait for itself); an earlier call passed its deadline
+/// and is still running (the thread is taken, so this one fails at once); this call passed its
+/// deadline, running or still queued. A queued call that passed its deadline never runs; a
+/// running one cannot be stopped (Python has no safe way to), so its result is dropped when it
+/// returns and the thread serves the next call.
 fn on_python<R: Send + 'static>(
     context: &str,
+    call: &str,
+    deadline: Duration,
     f: impl FnOnce(Python<'_>) -> R + Send + 'static,
 ) -> girl_traits::Result<R> {
+    if ON_PYTHON_THREAD.with(Cell::get) {
+        return Err(bridge_error(
+            context,
+            format!(
+                "`{call}` was called from inside another call into the Python bridge (for \
+                 example from a `with_python` closure); the bridge is not re-entrant: make the \
+                 call after the outer one returns"
+            ),
+        ));
+    }
+    let holder = {
+        let g = running();
+        match (&g.now, g.late) {
+            (Some((id, label)), Some(late)) if *id == late => Some(label.clone()),
+            _ => None,
+        }
+    };
+    if let Some(label) = holder {
+        return Err(bridge_error(
+            context,
+            format!(
+                "`{call}` not started: the Python thread is still inside {label}, which \
+                 passed its deadline; the call may never return (restart the process, or \
+                 raise EnvOptions::bridge_timeout_s / {} if it was only slow)",
+                crate::BRIDGE_TIMEOUT_VAR
+            ),
+        ));
+    }
     let worker = WORKER.get_or_init(|| {
         setup_environment();
         let (tx, rx) = channel::<Job>();
         std::thread::Builder::new()
             .name("girl-envs-python".into())
             .spawn(move || {
+                ON_PYTHON_THREAD.with(|c| c.set(true));
                 for job in rx {
                     Python::attach(job);
                 }
@@ -92,24 +169,83 @@ fn on_python<R: Send + 'static>(
             .expect("spawning the Python thread");
         Mutex::new(tx)
     });
+    let id = NEXT_CALL.fetch_add(1, Ordering::Relaxed);
+    let label = format!("`{call}` of {context}");
+    let state = Arc::new(AtomicU8::new(QUEUED));
     let (tx, rx) = channel();
+    let (job_state, job_label) = (Arc::clone(&state), label.clone());
     let job: Job = Box::new(move |py| {
-        let _ = tx.send(f(py));
+        if job_state
+            .compare_exchange(QUEUED, STARTED, Ordering::AcqRel, Ordering::Acquire)
+            .is_err()
+        {
+            return; // its caller gave up while it waited
+        }
+        running().now = Some((id, job_label));
+        let r = f(py);
+        {
+            let mut g = running();
+            g.now = None;
+            if g.late == Some(id) {
+                g.late = None;
+            }
+        }
+        let _ = tx.send(r);
     });
     worker
         .lock()
         .unwrap_or_else(|e| e.into_inner())
         .send(job)
         .map_err(|_| dead(context))?;
-    rx.recv().map_err(|_| dead(context))
+    match rx.recv_timeout(deadline) {
+        Ok(r) => Ok(r),
+        Err(RecvTimeoutError::Disconnected) => Err(dead(context)),
+        Err(RecvTimeoutError::Timeout) => {
+            let never_started = state
+                .compare_exchange(QUEUED, CANCELLED, Ordering::AcqRel, Ordering::Acquire)
+                .is_ok();
+            let message = if never_started {
+                let ahead = running().now.as_ref().map(|(_, l)| l.clone());
+                format!(
+                    "{label} passed its deadline of {:.1} s before it started (the Python \
+                     thread was busy{}); it will not run",
+                    deadline.as_secs_f64(),
+                    ahead.map(|l| format!(" with {l}")).unwrap_or_default()
+                )
+            } else {
+                let mut g = running();
+                if g.now.as_ref().map(|(i, _)| *i) == Some(id) {
+                    g.late = Some(id);
+                }
+                format!(
+                    "{label} did not return within its deadline of {:.1} s (EnvOptions::\
+                     bridge_timeout_s, or {}); the env must be reset before its next step",
+                    deadline.as_secs_f64(),
+                    crate::BRIDGE_TIMEOUT_VAR
+                )
+            };
+            // a result that arrived between the timeout and the state check still counts
+            match rx.try_recv() {
+                Ok(r) => Ok(r),
+                Err(_) => Err(bridge_error(context, message)),
+            }
+        }
+    }
 }
 
 /// Runs `f` with the embedded interpreter on the bridge's Python thread, set up as the bridge
-/// needs it (`MUJOCO_GL`, `VIRTUAL_ENV`, the venv on `sys.path`).
+/// needs it (`MUJOCO_GL`, `VIRTUAL_ENV`, the venv on `sys.path`), waiting at most
+/// [`crate::default_bridge_timeout`]. Calling the bridge (this, or an env's methods) from inside
+/// `f` is an error, not a deadlock.
 pub fn with_python<R: Send + 'static>(
     f: impl FnOnce(Python<'_>) -> R + Send + 'static,
 ) -> Result<R> {
-    let r = on_python("gymnasium bridge", move |py| module(py).map(|_| f(py)))?;
+    let r = on_python(
+        "gymnasium bridge",
+        "with_python",
+        crate::default_bridge_timeout(),
+        move |py| module(py).map(|_| f(py)),
+    )?;
     r
 }
 
@@ -216,6 +352,7 @@ pub struct GymEnv {
     t: usize,
     live: bool,
     closed: bool,
+    timeout: Duration,
 }
 
 /// Builds a bridge env (see [`crate::make`] for the ids).
@@ -259,7 +396,8 @@ impl GymEnv {
             opts.action_repeat,
         );
         let id_owned = id.to_string();
-        let built = on_python(id, move |py| -> Result<Built> {
+        let timeout = opts.bridge_timeout();
+        let built = on_python(id, "make", timeout, move |py| -> Result<Built> {
             let m = module(py)?;
             let err = |e: PyErr| {
                 EnvError::Traits(Error::Env {
@@ -326,6 +464,7 @@ impl GymEnv {
             t: 0,
             live: false,
             closed: false,
+            timeout,
         })
     }
 
@@ -376,7 +515,7 @@ impl GymEnv {
     /// segmentation: no geom, or the floor) and so were replaced by the distractor.
     pub fn background_mask(&self) -> Option<Vec<bool>> {
         let h = Arc::clone(&self.handle);
-        on_python(&self.id, move |py| {
+        on_python(&self.id, "last_mask", self.timeout, move |py| {
             let m = h.bind(py).getattr("last_mask").ok()?;
             let a: PyReadonlyArray2<'_, bool> = m.extract().ok()?;
             Some(a.as_array().iter().copied().collect::<Vec<bool>>())
@@ -389,7 +528,7 @@ impl GymEnv {
     pub fn close(&mut self) {
         if !self.closed {
             let h = Arc::clone(&self.handle);
-            let _ = on_python(&self.id, move |py| {
+            let _ = on_python(&self.id, "close", self.timeout, move |py| {
                 let _ = h.bind(py).call_method0("close");
             });
             self.closed = true;
@@ -403,7 +542,7 @@ impl Drop for GymEnv {
         self.close();
         // Release the Python object on the Python thread.
         let h = Arc::clone(&self.handle);
-        let _ = on_python(&self.id, move |_py| drop(h));
+        let _ = on_python(&self.id, "drop", self.timeout, move |_py| drop(h));
     }
 }
 
@@ -429,9 +568,10 @@ impl Env for GymEnv {
             return Err(self.error(self.t, "the Python env was closed".into()));
         }
         self.t = 0;
+        self.live = false;
         let seed = seed.map(fold_seed);
         let (h, id) = (Arc::clone(&self.handle), self.id.clone());
-        let mut r = on_python(&self.id, move |py| {
+        let mut r = on_python(&self.id, "reset", self.timeout, move |py| {
             let res = h
                 .bind(py)
                 .call_method1("reset", (seed,))
@@ -474,7 +614,10 @@ impl Env for GymEnv {
         let a = self.act_space.clip_action(&self.id, action)?;
         let step = self.t + 1;
         let h = Arc::clone(&self.handle);
-        let mut r = on_python(&self.id, move |py| {
+        // until the call returns a valid step, the env needs a reset (a call past its deadline
+        // may still change the Python env's state)
+        self.live = false;
+        let mut r = on_python(&self.id, "step", self.timeout, move |py| {
             let arr = numpy::PyArray1::from_vec(py, a);
             let res = h
                 .bind(py)
