@@ -75,6 +75,7 @@ pub fn known_ids() -> Vec<String> {
         {
             v.push((*s).to_string());
         }
+        v.push("dmc/<domain>-<task> (any dm_control suite task)".into());
         v.push("gym/<any gymnasium id>".into());
     }
     v

@@ -90,13 +90,42 @@ fn nan_rewards_and_python_exceptions_are_typed_errors_naming_env_and_step() {
         Err(e) => panic!("wrong error {e}"),
         Ok(_) => panic!("made a nonexistent env"),
     }
+    // not of the dmc/DOMAIN-TASK shape: refused before Python (walker-fly has the shape, and
+    // Python refuses it, see any_dmc_suite_task_builds_by_id_...)
     assert!(matches!(
-        make("dmc/walker-fly", &EnvOptions::default()),
+        make("dmc/walkerfly", &EnvOptions::default()),
         Err(EnvError::UnknownEnv { .. })
     ));
     let mut closed = GymEnv::new("gym/GirlEcho-v0", &EnvOptions::default()).unwrap();
     closed.close();
     assert!(matches!(closed.reset(Some(0)), Err(Error::Env { .. })));
+}
+
+#[test]
+fn any_dmc_suite_task_builds_by_id_and_unknown_ones_name_the_domain_s_tasks() {
+    // state sizes from dm_control's suite: walker 24, cartpole 5, ball_in_cup 8
+    for (id, dim, act) in [
+        ("dmc/walker-walk", 24, 6),
+        ("dmc/cartpole-swingup", 5, 1),
+        ("dmc/ball_in_cup-catch", 8, 2),
+        ("gym/dm_control/walker-walk-v0", 24, 6),
+    ] {
+        let mut env = make(id, &EnvOptions::default()).unwrap_or_else(|e| panic!("{id}: {e}"));
+        assert_eq!(env.observation_space().state.as_ref().unwrap().dim(), dim, "{id}");
+        assert_eq!(env.action_space().dim(), act, "{id}");
+        env.reset(Some(0)).unwrap();
+        env.step(&vec![0.0; act]).unwrap();
+    }
+    let e = make("dmc/walker-fly", &EnvOptions::default()).err().unwrap();
+    let m = e.to_string();
+    assert!(
+        m.contains("not a DeepMind Control suite task") && m.contains("walker-walk"),
+        "{m}"
+    );
+    assert!(matches!(
+        make("dmc/Walker-Walk", &EnvOptions::default()),
+        Err(EnvError::UnknownEnv { .. })
+    ));
 }
 
 #[test]

@@ -126,10 +126,20 @@ class Bridged:
         if distractor and kind != "dmc":
             raise ValueError("distractor backgrounds need MuJoCo segmentation: only dmc/* ids support them")
         if kind == "gym":
+            if name.startswith("dm_control/"):
+                import shimmy  # registers dm_control/* (gymnasium imports no plugin by itself)
+                gym.register_envs(shimmy)
             self.env = gym.make(name, **({"render_mode": "rgb_array"} if pixels else {}))
         elif kind == "dmc":
             import shimmy  # noqa: F401  (registers dm_control/*)
+            from dm_control import suite
             gym.register_envs(shimmy)
+            domain, _, task = name.partition("-")
+            if (domain, task) not in suite.ALL_TASKS:
+                near = sorted("%s-%s" % dt for dt in suite.ALL_TASKS if dt[0] == domain)
+                raise ValueError("dmc/%s is not a DeepMind Control suite task (dmc/DOMAIN-TASK, "
+                                 "as dm_control.suite.ALL_TASKS names them)%s" % (
+                                     name, "; %s has: %s" % (domain, ", ".join(near)) if near else ""))
             kw = dict(render_mode="rgb_array", render_kwargs=dict(width=w, height=h, camera_id=0)) if pixels else {}
             self.env = gym.make("dm_control/%s-v0" % name, **kw)
             self.physics = self.env.unwrapped._env.physics

@@ -311,7 +311,7 @@ fn parse(id: &str) -> Option<(&'static str, String, bool)> {
                     return None;
                 }
                 ("dmc", name, true)
-            } else if crate::DMC_IDS.contains(&id) {
+            } else if crate::DMC_IDS.contains(&id) || is_dmc_name(rest) {
                 ("dmc", rest.to_string(), false)
             } else {
                 return None;
@@ -319,6 +319,18 @@ fn parse(id: &str) -> Option<(&'static str, String, bool)> {
         }
         _ => return None,
     })
+}
+
+/// Whether `name` has the shape of a dm_control suite task, `domain-task` in lower case with
+/// underscores (`walker-walk`, `ball_in_cup-catch`, `finger-turn_hard`); whether the suite has
+/// it is checked on the Python side, against `dm_control.suite.ALL_TASKS`.
+fn is_dmc_name(name: &str) -> bool {
+    let word = |w: &str| {
+        !w.is_empty()
+            && w.bytes()
+                .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_')
+    };
+    matches!(name.split_once('-'), Some((d, t)) if word(d) && word(t))
 }
 
 /// What one `reset`/`step` brings back from Python, as owned Rust values.
@@ -712,7 +724,17 @@ mod tests {
             parse("gym/Pendulum-v1"),
             Some(("gym", "Pendulum-v1".into(), false))
         );
+        assert_eq!(
+            parse("dmc/walker-walk"),
+            Some(("dmc", "walker-walk".into(), false))
+        );
+        assert_eq!(
+            parse("dmc/ball_in_cup-catch"),
+            Some(("dmc", "ball_in_cup-catch".into(), false))
+        );
         assert_eq!(parse("dmc/nope"), None);
+        assert_eq!(parse("dmc/Walker-Walk"), None);
+        assert_eq!(parse("dmc/walker-"), None);
         assert_eq!(parse("mt10/nope-v3"), None);
     }
 }
