@@ -51,6 +51,7 @@ fn main() -> anyhow::Result<()> {
         steps: 4_000,
         paper_steps: 3_000_000,
         out: PathBuf::from("runs/ablations"),
+        eval_episodes: 5,
     };
     grid.main(&defaults)?;
     Ok(())

@@ -52,6 +52,7 @@ fn main() -> anyhow::Result<()> {
         steps: 20_000,
         paper_steps: 3_000_000,
         out: PathBuf::from("runs/dmc"),
+        eval_episodes: 5,
     };
     grid.main(&defaults)?;
     Ok(())

@@ -295,6 +295,7 @@ fn plot_curve(out: &Path, seeds: u64) -> Result<Vec<PathBuf>> {
         x_label: "env steps".into(),
         y_label: key.into(),
         series: vec![("GIRL".into(), points)],
+        markers: Vec::new(),
     };
     Ok(save_bands(&fig, &out.join("curve"))?)
 }

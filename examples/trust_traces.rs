@@ -206,6 +206,7 @@ fn main() -> anyhow::Result<()> {
             x_label: "env steps".into(),
             y_label: name.to_string(),
             series,
+            markers: Vec::new(),
         };
         save_bands(&fig, &args.out.join(format!("trust-{key}")))?;
     }

@@ -3,11 +3,24 @@
 # repository root, with every package pinned (DESIGN.md: unpinned installs break Meta-World),
 # and installs the apt packages MuJoCo needs for headless rendering (EGL, with OSMesa as the
 # fallback that works on CPU-only machines). Idempotent and quiet: a second run only checks.
+# With --with-sac it then also installs scripts/requirements-sac.txt (stable-baselines3 and torch,
+# for the reference learner scripts/sac_peer.py) into the same venv, with the pins below as
+# constraints so that no main pin moves; skipped when stable_baselines3 and torch already import
+# at their pinned versions. Without the flag nothing of it is installed or checked.
 #
 #   bash scripts/setup-python.sh            # then: export VIRTUAL_ENV=$PWD/.venv
+#   bash scripts/setup-python.sh --with-sac # the same, plus SB3 SAC (torch: a few GB)
 #   PYTHON=python3.11 VENV=/some/where bash scripts/setup-python.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+WITH_SAC=0
+for arg in "$@"; do
+    case "$arg" in
+        --with-sac) WITH_SAC=1 ;;
+        *) echo "setup-python: unknown argument $arg (usage: setup-python.sh [--with-sac])" >&2; exit 2 ;;
+    esac
+done
 
 PYTHON=${PYTHON:-python3}
 VENV=${VENV:-.venv}
@@ -43,7 +56,8 @@ fi
 # 3. Every package pinned: the direct pins of DESIGN.md and what they pulled in on this machine
 #    kind (Debian 12, CPython 3.11), so that a fresh machine resolves exactly the same set.
 REQ=$(mktemp)
-trap 'rm -f "$REQ"' EXIT
+CONSTRAINTS=$(mktemp)
+trap 'rm -f "$REQ" "$CONSTRAINTS"' EXIT
 cat >"$REQ" <<'PINS'
 gymnasium==1.4.0
 mujoco==3.3.0
@@ -101,6 +115,25 @@ CHECK
 else
     echo "setup-python: installing pinned packages into $VENV (about a minute)"
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-input -r "$REQ"
+fi
+
+# 3b. With --with-sac: stable-baselines3 and torch, the main pins as constraints (pip refuses
+#     extras in a constraints file, hence the sed).
+if [ "$WITH_SAC" = 1 ]; then
+    SAC_REQ=scripts/requirements-sac.txt
+    sb3=$(sed -n 's/^stable-baselines3==\([^ ;]*\).*/\1/p' "$SAC_REQ")
+    torch=$(sed -n 's/^torch==\([^ ;]*\).*/\1/p' "$SAC_REQ")
+    if "$VENV/bin/python" -c "
+import sys, stable_baselines3, torch
+sys.exit(0 if (stable_baselines3.__version__, torch.__version__.split('+')[0]) == ('$sb3', '$torch') else 1)
+" >/dev/null 2>&1; then
+        echo "setup-python: stable-baselines3 $sb3 (torch $torch) is installed"
+    else
+        echo "setup-python: installing $SAC_REQ into $VENV (torch is large: minutes)"
+        sed 's/\[[^]]*\]//' "$REQ" >"$CONSTRAINTS"
+        "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-input \
+            -c "$CONSTRAINTS" -r "$SAC_REQ"
+    fi
 fi
 
 # 4. Which GL backend works (the bridge picks EGL if it does, else OSMesa).

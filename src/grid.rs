@@ -275,7 +275,6 @@ pub fn run(
     if n == 0 || i >= n {
         return Err(TraitsError::invalid("shard", format!("{i}/{n}: need 0 ≤ i < n")).into());
     }
-    spec.save_or_check(out)?;
     let cells: Vec<Cell> = spec
         .cells()
         .into_iter()
@@ -283,8 +282,43 @@ pub fn run(
         .filter(|(k, _)| k % n == i)
         .map(|(_, c)| c)
         .collect();
+    run_cells(spec, out, &cells, quiet, false)
+}
+
+/// Runs every cell of the grid that no other process holds, in [`GridSpec::cells`] order:
+/// start as many processes as cores on the same `out` and they share the grid out between them
+/// as they go (each takes the next cell that is neither finished nor locked), so uneven cells
+/// (a slower method) do not leave a core idle as a fixed deal would. A cell that fails is
+/// recorded as in [`run`] and not tried again by this call; a stop request ends it.
+pub fn run_shared(spec: &GridSpec, out: &Path, quiet: bool) -> Result<ShardOutcome> {
+    run_cells(spec, out, &spec.cells(), quiet, true)
+}
+
+fn run_cells(
+    spec: &GridSpec,
+    out: &Path,
+    cells: &[Cell],
+    quiet: bool,
+    shared: bool,
+) -> Result<ShardOutcome> {
+    spec.save_or_check(out)?;
+    let started = std::time::SystemTime::now();
     let mut outcome = ShardOutcome::default();
     for (k, cell) in cells.iter().enumerate() {
+        let dir = spec.run_dir(out, cell);
+        let fpath = failure_path(&dir);
+        if shared {
+            if result_path(&dir).exists() {
+                continue;
+            }
+            // failed in this pass (by another process of it): not retried until the next
+            let failed_now = std::fs::metadata(&fpath)
+                .and_then(|m| m.modified())
+                .is_ok_and(|t| t >= started);
+            if failed_now {
+                continue;
+            }
+        }
         if !quiet {
             eprintln!(
                 "[{}/{}] {} on {} seed {}",
@@ -295,7 +329,6 @@ pub fn run(
                 cell.seed
             );
         }
-        let fpath = failure_path(&spec.run_dir(out, cell));
         match run_cell(spec, out, cell, quiet) {
             Ok(r) => {
                 if fpath.exists() {
@@ -303,6 +336,8 @@ pub fn run(
                 }
                 outcome.results.push(r);
             }
+            // another process runs this cell: shared runs take the next one
+            Err(Error::Locked { .. }) if shared => continue,
             // another shard holds the cell, or a stop was requested: the shard ends here
             Err(e @ (Error::Locked { .. } | Error::Interrupted { .. })) => return Err(e),
             Err(e) => {

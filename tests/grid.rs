@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use girl::grid::{report, run, GridSpec};
+use girl::grid::{report, run, run_shared, GridSpec};
 use girl::presets::{Preset, Size};
 use girl_envs::EnvOptions;
 use girl_eval::{Bootstrap, ScoreSet};
@@ -28,6 +28,37 @@ fn tiny() -> GridSpec {
         dfm_episodes: 1,
         overrides: vec!["batch=4".into(), "seq=8".into()],
     }
+}
+
+#[test]
+fn shared_runners_split_the_grid_between_them_and_run_every_cell_once() {
+    let out = tmp("shared");
+    let spec = tiny();
+    // two runners, as two processes on the same --out would (the lock holds the pid, so two
+    // threads of one process exclude each other just the same)
+    let (a, b) = std::thread::scope(|s| {
+        let a = s.spawn(|| run_shared(&spec, &out, true).unwrap());
+        let b = s.spawn(|| run_shared(&spec, &out, true).unwrap());
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    assert!(a.failures.is_empty() && b.failures.is_empty());
+    let mut done: Vec<(String, u64)> = a
+        .results
+        .iter()
+        .chain(&b.results)
+        .map(|r| (r.method.clone(), r.seed))
+        .collect();
+    done.sort();
+    done.dedup();
+    // every cell finished; a runner may read a cell the other finished (then it is in both)
+    assert_eq!(done.len(), 4, "{done:?}");
+    assert!(
+        !a.results.is_empty() && !b.results.is_empty(),
+        "both ran cells"
+    );
+    // a finished grid: another shared pass runs nothing
+    assert!(run_shared(&spec, &out, true).unwrap().results.is_empty());
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]

@@ -5,8 +5,12 @@ mod common;
 
 use std::path::PathBuf;
 
+use common::curves::{collect, peer_dir, read_published, write_curves, CurveOptions};
 use common::{GridArgs, GridDefaults, ObsFlag};
-use girl::presets::Preset;
+use girl::grid::GridSpec;
+use girl::presets::{Preset, Size};
+use girl_envs::EnvOptions;
+use girl_eval::Bootstrap;
 
 #[test]
 fn shards_and_specs_are_checked() {
@@ -18,6 +22,7 @@ fn shards_and_specs_are_checked() {
         steps: 100,
         paper_steps: 3_000_000,
         out: PathBuf::from("x"),
+        eval_episodes: 7,
     };
     let a = GridArgs::parse_from(["x", "--shard", "1/3"]);
     assert_eq!(a.shard().unwrap(), (1, 3));
@@ -33,6 +38,7 @@ fn shards_and_specs_are_checked() {
     assert_eq!(spec.methods, vec![Preset::Girl, Preset::Dreamer]);
     assert_eq!(spec.seeds, vec![0, 1, 2]);
     assert_eq!(spec.cells().len(), 6);
+    assert_eq!(spec.eval_episodes, 7, "the example's default");
     assert!(GridArgs::parse_from(["x", "--methods", "girl,girl"])
         .spec(&d)
         .is_err());
@@ -41,4 +47,122 @@ fn shards_and_specs_are_checked() {
     assert!(GridArgs::parse_from(["x", "--eval-episodes", "0"])
         .spec(&d)
         .is_err());
+}
+
+#[test]
+fn learning_curves_gather_every_run_and_a_peer_into_curves_tables_and_scores() {
+    let out = std::env::temp_dir().join(format!("girl-curves-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let spec = GridSpec {
+        methods: vec![Preset::NoGround, Preset::Dreamer],
+        tasks: vec!["native/reacher".into()],
+        seeds: vec![0, 1],
+        size: Size::Small,
+        steps: 300,
+        prefill: Some(100),
+        env_options: EnvOptions {
+            max_episode_steps: Some(50),
+            ..EnvOptions::default()
+        },
+        dinov2: None,
+        eval_episodes: 1,
+        dfm_horizons: vec![5],
+        dfm_episodes: 1,
+        overrides: vec!["batch=4".into(), "seq=8".into(), "eval_every=100".into()],
+    };
+    let done = girl::grid::run(&spec, &out, (0, 1), true).unwrap();
+    assert!(done.failures.is_empty());
+    // two peer runs as scripts/sac_peer.py leaves them: one finished, one cut short
+    for (seed, evals) in [(0u64, 3usize), (1, 2)] {
+        let dir = peer_dir(&out, "SAC", "native/reacher", seed);
+        std::fs::create_dir_all(&dir).unwrap();
+        let e: Vec<_> = (1..=evals)
+            .map(|k| serde_json::json!({"env_step": 100 * k, "mean": -50.0 + k as f64, "returns": [0.0]}))
+            .collect();
+        let v = serde_json::json!({"method": "SAC", "env_steps": 100 * evals, "wall_s": 3.0, "evals": e});
+        std::fs::write(dir.join("curve.json"), v.to_string()).unwrap();
+        if evals == 3 {
+            std::fs::write(dir.join("result.json"), v.to_string()).unwrap();
+        }
+    }
+    let opts = CurveOptions {
+        eval_every: 100,
+        peers: vec!["SAC".into()],
+        bootstrap: Bootstrap {
+            reps: 500,
+            ..Bootstrap::default()
+        },
+    };
+    let runs = collect(&opts, &spec, &out).unwrap();
+    assert_eq!(runs.len(), 6);
+    for r in &runs {
+        let steps: Vec<u64> = r.evals.iter().map(|e| e.0).collect();
+        let want: &[u64] = if r.method == "SAC" && r.seed == 1 {
+            &[100, 200]
+        } else {
+            &[100, 200, 300]
+        };
+        assert_eq!(steps, want, "{} seed {}", r.method, r.seed);
+        assert!(r.evals.iter().all(|e| e.1.is_finite()));
+        if r.method != "SAC" {
+            assert!(r.finished && r.env_steps == 300 && r.wall_s > 0.0, "{r:?}");
+        }
+    }
+    // a published CSV for the task: drawn as points, listed in the table
+    let csv = out.join("published.csv");
+    std::fs::write(
+        &csv,
+        "method,task,seed,step,reward\nDreamerV3,native/reacher,1,200,-40.5\nDreamerV3,native/reacher,2,200,-39.5\nDreamerV3,dmc/other,1,200,1\n",
+    )
+    .unwrap();
+    let published = read_published(&csv, &spec.tasks).unwrap();
+    assert_eq!(
+        published["native/reacher"]["DreamerV3"][&200],
+        vec![-40.5, -39.5]
+    );
+    assert!(!published.contains_key("dmc/other"));
+    let files = write_curves(&opts, &spec, &out, &runs, &published).unwrap();
+    let dir = out.join("curves");
+    for f in [
+        "CURVES.json",
+        "SCORES.json",
+        "table.md",
+        "curve-native_reacher.svg",
+        "curve-iqm.png",
+    ] {
+        assert!(files.contains(&dir.join(f)), "{f} not written: {files:?}");
+    }
+    // CURVES.json reads back through girl-eval, every method at every step it reached
+    let text = std::fs::read_to_string(dir.join("CURVES.json")).unwrap();
+    let curves = girl_eval::curves::learning_curves_from_json(
+        &text,
+        girl_eval::Aggregate::Mean,
+        &opts.bootstrap,
+    )
+    .unwrap();
+    assert_eq!(curves.methods["SAC"].len(), 3);
+    assert_eq!(curves.methods["GIRL-NoGround"].len(), 3);
+    // SAC at 300 has one seed, at 200 two: mean (-48 - 48) / 2
+    assert_eq!(curves.methods["SAC"][1].point, -48.0);
+    // the final comparison is at the last step every method reached on every task
+    let table = std::fs::read_to_string(dir.join("table.md")).unwrap();
+    assert!(table.contains("## At 300 env steps"), "{table}");
+    assert!(table.contains("| SAC | native/reacher |"), "{table}");
+    // two seeds per method: no claim either way
+    assert!(
+        table.contains("| Dreamer | all |") && table.contains("| too few seeds |"),
+        "{table}"
+    );
+    assert!(
+        table.contains("| DreamerV3 | 200 | -40.0 | -40.5 / -39.5 |"),
+        "{table}"
+    );
+    assert!(
+        table.contains("| SAC | native/reacher | 1 | 200 / 300 | no |"),
+        "{table}"
+    );
+    let scores = girl_eval::ScoreSet::from_path(dir.join("SCORES.json")).unwrap();
+    assert_eq!(scores.get("Dreamer").unwrap().num_runs(), 2);
+    assert_eq!(scores.get("SAC").unwrap().num_runs(), 1);
+    let _ = std::fs::remove_dir_all(&out);
 }

@@ -4,9 +4,11 @@
 //! part of it.
 #![allow(dead_code)]
 
+pub mod curves;
+
 use std::path::PathBuf;
 
-use girl::grid::{failures, report, run, GridReport, GridSpec};
+use girl::grid::{failures, report, run, run_shared, GridReport, GridSpec};
 use girl::presets::{Preset, Size};
 use girl::traits::Error as TraitsError;
 use girl::{Error, Result};
@@ -50,6 +52,8 @@ pub struct GridDefaults {
     pub paper_steps: u64,
     /// Output directory.
     pub out: PathBuf,
+    /// Evaluation episodes per run (the final one, and each periodic one where a run has them).
+    pub eval_episodes: usize,
 }
 
 /// The flags of the grid examples (`ablations`, `dmc`, `adroit`).
@@ -80,9 +84,9 @@ pub struct GridArgs {
     /// DINOv2 weights (Hugging Face layout, config.json beside) for the pixel-grounded methods.
     #[arg(long)]
     pub dinov2_weights: Option<PathBuf>,
-    /// Final evaluation episodes per run.
-    #[arg(long, default_value_t = 5)]
-    pub eval_episodes: usize,
+    /// Evaluation episodes per run (default: the example's, 5 for most).
+    #[arg(long)]
+    pub eval_episodes: Option<usize>,
     /// DFM horizons L, comma-separated (default 10,25,50,100; 50,…,1000 with --paper).
     #[arg(long, value_delimiter = ',')]
     pub dfm_horizons: Vec<usize>,
@@ -93,7 +97,8 @@ pub struct GridArgs {
     #[arg(long = "set", value_name = "PATH=VALUE")]
     pub set: Vec<String>,
     /// Run only shard I of N (`I/N`, cells k with k mod N = I): start one process per shard
-    /// on the same --out, then `--report-only`.
+    /// on the same --out, then `--report-only`. `any`: take any cell no other process runs
+    /// (start one process per core with `--shard any`; uneven cells keep every core busy).
     #[arg(long, default_value = "0/1")]
     pub shard: String,
     /// Only (re)write the report from the finished runs.
@@ -157,7 +162,7 @@ impl GridArgs {
                 ..EnvOptions::default()
             },
             dinov2: self.dinov2_weights.clone(),
-            eval_episodes: self.eval_episodes,
+            eval_episodes: self.eval_episodes.unwrap_or(d.eval_episodes),
             dfm_horizons: if !self.dfm_horizons.is_empty() {
                 self.dfm_horizons.clone()
             } else if paper {
@@ -172,12 +177,20 @@ impl GridArgs {
         Ok(spec)
     }
 
-    /// `(I, N)` from `--shard I/N`.
+    /// Whether `--shard any`: every process takes the next cell that no other one runs.
+    pub fn shared(&self) -> bool {
+        self.shard.trim() == "any"
+    }
+
+    /// `(I, N)` from `--shard I/N` (`(0, 1)` for `--shard any`).
     pub fn shard(&self) -> Result<(usize, usize)> {
+        if self.shared() {
+            return Ok((0, 1));
+        }
         let bad = || -> Error {
             TraitsError::invalid(
                 "--shard",
-                format!("`{}`: expected I/N with 0 ≤ I < N", self.shard),
+                format!("`{}`: expected I/N with 0 ≤ I < N, or `any`", self.shard),
             )
             .into()
         };
@@ -195,23 +208,42 @@ impl GridArgs {
     /// Runs the grid (this process's shard, unless `--report-only`) and writes the report;
     /// prints the tables to stdout and the files to stderr.
     pub fn main(&self, d: &GridDefaults) -> Result<GridReport> {
-        let spec = self.spec(d)?;
-        let out = self.out.clone().unwrap_or_else(|| d.out.clone());
-        if !self.report_only {
-            girl::trainer::stop_on_signals()?;
-            run(&spec, &out, self.shard()?, self.quiet)?;
-        } else {
-            spec.save_or_check(&out)?;
-        }
-        let failed = failures(&spec, &out)?;
-        let bootstrap = Bootstrap {
+        let (spec, out) = self.run_shard(d)?;
+        self.report(&spec, &out)
+    }
+
+    /// The report's bootstrap: `--bootstrap-reps`, else 10⁴ (5·10⁴ with `--paper`), seed 0.
+    pub fn bootstrap(&self) -> Bootstrap {
+        Bootstrap {
             reps: self
                 .bootstrap_reps
                 .unwrap_or(if self.paper { 50_000 } else { 10_000 }),
             seed: 0,
             ..Bootstrap::default()
-        };
-        let r = report(&out, &bootstrap)?;
+        }
+    }
+
+    /// The grid and its directory; runs this process's shard unless `--report-only`.
+    pub fn run_shard(&self, d: &GridDefaults) -> Result<(GridSpec, PathBuf)> {
+        let spec = self.spec(d)?;
+        let out = self.out.clone().unwrap_or_else(|| d.out.clone());
+        if !self.report_only {
+            girl::trainer::stop_on_signals()?;
+            if self.shared() {
+                run_shared(&spec, &out, self.quiet)?;
+            } else {
+                run(&spec, &out, self.shard()?, self.quiet)?;
+            }
+        } else {
+            spec.save_or_check(&out)?;
+        }
+        Ok((spec, out))
+    }
+
+    /// Writes the grid's report from its finished runs; an error listing them if cells failed.
+    pub fn report(&self, spec: &GridSpec, out: &std::path::Path) -> Result<GridReport> {
+        let failed = failures(spec, out)?;
+        let r = report(out, &self.bootstrap())?;
         println!("{}", r.markdown);
         for f in &r.files {
             eprintln!("wrote {}", f.display());

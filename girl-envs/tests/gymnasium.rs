@@ -111,12 +111,18 @@ fn any_dmc_suite_task_builds_by_id_and_unknown_ones_name_the_domain_s_tasks() {
         ("gym/dm_control/walker-walk-v0", 24, 6),
     ] {
         let mut env = make(id, &EnvOptions::default()).unwrap_or_else(|e| panic!("{id}: {e}"));
-        assert_eq!(env.observation_space().state.as_ref().unwrap().dim(), dim, "{id}");
+        assert_eq!(
+            env.observation_space().state.as_ref().unwrap().dim(),
+            dim,
+            "{id}"
+        );
         assert_eq!(env.action_space().dim(), act, "{id}");
         env.reset(Some(0)).unwrap();
         env.step(&vec![0.0; act]).unwrap();
     }
-    let e = make("dmc/walker-fly", &EnvOptions::default()).err().unwrap();
+    let e = make("dmc/walker-fly", &EnvOptions::default())
+        .err()
+        .unwrap();
     let m = e.to_string();
     assert!(
         m.contains("not a DeepMind Control suite task") && m.contains("walker-walk"),

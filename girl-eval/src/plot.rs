@@ -263,6 +263,9 @@ pub struct BandFigure {
     pub y_label: String,
     /// `(name, points (x, value, lo, hi))` per series.
     pub series: Vec<(String, Vec<BandPoint>)>,
+    /// `(name, points (x, value))` drawn as markers without lines (published numbers on a
+    /// learning curve, say), coloured after the series.
+    pub markers: Vec<(String, Vec<(f64, f64)>)>,
 }
 
 impl Figure for BandFigure {
@@ -278,7 +281,8 @@ impl Figure for BandFigure {
             f64::INFINITY,
             f64::NEG_INFINITY,
         );
-        for &(x, v, lo, hi) in pts {
+        let marks = self.markers.iter().flat_map(|(_, p)| p.iter());
+        for (x, v, lo, hi) in pts.copied().chain(marks.map(|&(x, v)| (x, v, v, v))) {
             x0 = x0.min(x);
             x1 = x1.max(x);
             y0 = y0.min(lo.min(v));
@@ -327,6 +331,24 @@ impl Figure for BandFigure {
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
                 });
+        }
+        for (i, (name, points)) in self.markers.iter().enumerate() {
+            let c = color(self.series.len() + i);
+            let filled = i % 2 == 0;
+            let style = if filled {
+                c.filled()
+            } else {
+                c.stroke_width(2)
+            };
+            chart
+                .draw_series(
+                    points
+                        .iter()
+                        .map(move |&(x, v)| TriangleMarker::new((x, v), 7, style)),
+                )
+                .map_err(err)?
+                .label(name.as_str())
+                .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, style));
         }
         chart
             .configure_series_labels()

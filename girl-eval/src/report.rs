@@ -402,6 +402,7 @@ pub fn write_report(set: &ScoreSet, dir: &Path, opts: &ReportOptions) -> Result<
                     (n.clone(), pts)
                 })
                 .collect(),
+            markers: Vec::new(),
         };
         written.extend(plot::save_bands(&fig, &dir.join("profiles"))?);
         if let Some(curves) = &opts.curves {
@@ -420,6 +421,7 @@ pub fn write_report(set: &ScoreSet, dir: &Path, opts: &ReportOptions) -> Result<
                         )
                     })
                     .collect(),
+                markers: Vec::new(),
             };
             written.extend(plot::save_bands(&fig, &dir.join("curves"))?);
         }
@@ -440,6 +442,7 @@ pub fn write_report(set: &ScoreSet, dir: &Path, opts: &ReportOptions) -> Result<
                         )
                     })
                     .collect(),
+                markers: Vec::new(),
             };
             written.extend(plot::save_bands(&fig, &dir.join("dfm"))?);
         }
