@@ -39,6 +39,7 @@ use clap::Parser;
 mod common;
 
 use common::ObsFlag;
+use girl::device::DeviceSpec;
 use girl::presets::{Preset, Size};
 use girl::trainer::{RunConfig, Trainer};
 use girl_envs::EnvOptions;
@@ -84,6 +85,25 @@ struct Args {
     /// Rounds of `--bench`.
     #[arg(long, default_value_t = 3)]
     rounds: usize,
+    /// Where the iteration runs: `cpu`, `cuda[:N]` (build with `--features cuda`), `metal[:N]`;
+    /// `--bench` runs the PyTorch reference on the same device.
+    #[arg(long, default_value = "cpu", value_parser = parse_device)]
+    device: DeviceSpec,
+}
+
+/// A file of the repository: under the current folder if it is there (a binary carried to
+/// another machine runs from that machine's checkout), else where this one was built.
+fn repo_file(rel: &str) -> PathBuf {
+    let here = PathBuf::from(rel);
+    if here.exists() {
+        here
+    } else {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(rel)
+    }
+}
+
+fn parse_device(s: &str) -> std::result::Result<DeviceSpec, String> {
+    s.parse().map_err(|e: girl::Error| e.to_string())
 }
 
 /// Mean and standard deviation of one variant's update times, ms.
@@ -107,10 +127,9 @@ fn run_variant(a: &Args, preset: Preset, sets: &[&str]) -> Result<(Timing, RunCo
         ..EnvOptions::default()
     };
     let weights = a.dinov2_weights.clone().or_else(|| {
-        Some(
-            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-                .join("girl-grounding/tests/fixtures/dinov2_tiny/model.safetensors"),
-        )
+        Some(repo_file(
+            "girl-grounding/tests/fixtures/dinov2_tiny/model.safetensors",
+        ))
     });
     let mut cfg = RunConfig::new(&a.env, opts, preset, a.size, 0, weights)?;
     if let Some(b) = a.batch {
@@ -120,6 +139,7 @@ fn run_variant(a: &Args, preset: Preset, sets: &[&str]) -> Result<(Timing, RunCo
         cfg.seq = t;
     }
     cfg.env_steps_per_update = 4;
+    cfg.device = a.device;
     let updates = (a.warmup + a.iters) as u64;
     cfg.prefill = 300.max(cfg.seq as u64 + 1);
     cfg.steps = cfg.prefill + updates * cfg.env_steps_per_update;
@@ -173,7 +193,7 @@ fn torch_python() -> Result<PathBuf> {
     if let Some(p) = std::env::var_os("GIRL_TORCH_PYTHON") {
         return Ok(PathBuf::from(p));
     }
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv-torch/bin/python");
+    let p = repo_file(".venv-torch/bin/python");
     anyhow::ensure!(
         p.exists(),
         "--bench needs PyTorch: set GIRL_TORCH_PYTHON or create .venv-torch (python3 -m venv \
@@ -216,6 +236,7 @@ fn torch_variant(a: &Args, python: &PathBuf, cfg: &RunConfig) -> Result<Timing> 
         format!("--entropy={}", ac.entropy),
         format!("--iters={}", a.iters),
         format!("--warmup={}", a.warmup),
+        format!("--device={}", a.device),
         format!(
             "--threads={}",
             std::thread::available_parallelism().map_or(1, |n| n.get())
@@ -233,7 +254,7 @@ fn torch_variant(a: &Args, python: &PathBuf, cfg: &RunConfig) -> Result<Timing> 
         ]),
         _ => args.push("--grounder=constant".into()),
     }
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/iteration_torch.py");
+    let script = repo_file("scripts/iteration_torch.py");
     let out = std::process::Command::new(python)
         .arg(&script)
         .args(&args)
@@ -391,7 +412,7 @@ fn main() -> Result<()> {
     let pixels = a.obs != ObsFlag::State;
     let mut dinov2 = None;
     if pixels {
-        let dev = candle_core::Device::Cpu;
+        let dev = a.device.device()?;
         let mut noise = Noise::new(0);
         let backbone = Arc::new(Dinov2Backbone::random(
             Dinov2Config::base(),

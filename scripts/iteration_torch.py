@@ -18,6 +18,9 @@ layers, losses, clip and Adam as girl-rssm). After it, as `girl::agent::Agent::u
   entropy bonus and discount weights, the critic regressing the returns with the slow-critic
   regulariser; Adam + global-norm clip 100 for each; the slow critic's EMA.
 
+`--device cuda[:N]` runs it on a GPU (every tensor made there through torch.set_default_device;
+each phase's clock reads after torch.cuda.synchronize()).
+
 Prints one JSON line with per-iteration times (ms) of each phase and their medians.
 """
 import argparse
@@ -133,7 +136,17 @@ def main():
                           ("gamma", 0.995), ("lam", 0.95), ("ac-min-std", 0.1), ("ac-max-std", 1.0)]:
         p.add_argument("--" + name, type=float, default=default)
     p.add_argument("--grounder", choices=["constant", "msae"], default="msae")
+    p.add_argument("--device", default="cpu")
     a = p.parse_args()
+    if a.device != "cpu":
+        torch.set_default_device(a.device)
+    cuda = a.device.startswith("cuda")
+
+    def now():
+        if cuda:
+            torch.cuda.synchronize()
+        return time.perf_counter()
+
     a.obs = "state"
     torch.manual_seed(0)
     torch.set_num_threads(a.threads)
@@ -160,7 +173,7 @@ def main():
     times = {"wm": [], "imagine": [], "actor_critic": [], "total": []}
 
     for it in range(a.warmup + a.iters):
-        t0 = time.perf_counter()
+        t0 = now()
         # world model (+ grounder)
         wm_opt.zero_grad(set_to_none=True)
         if grounder:
@@ -176,7 +189,7 @@ def main():
         torch.nn.utils.clip_grad_norm_(wm_params, 100.0)
         wm_opt.step()
         h, z = wm.last_states  # the posterior states of the batch, [B*T, ·]
-        t1 = time.perf_counter()
+        t1 = now()
         # imagination on the frozen world model
         for q in wm.parameters():
             q.requires_grad_(False)
@@ -208,7 +221,7 @@ def main():
                 bonus = eig_bhattacharyya(torch.stack(pms, 1), torch.stack(pss, 1))  # [H, N]
             rew = rew + a.intrinsic * bonus
         ents = torch.stack(ents)
-        t2 = time.perf_counter()
+        t2 = now()
         # actor-critic
         values = critic(feats).squeeze(-1)
         ret = lambda_returns(rew, cont, values, a.gamma, a.lam)
@@ -237,14 +250,14 @@ def main():
         for q in wm.parameters():
             q.requires_grad_(True)
         _ = critic_loss.item()
-        t3 = time.perf_counter()
+        t3 = now()
         if it >= a.warmup:
             for k, v_ in zip(["wm", "imagine", "actor_critic", "total"],
                              [t1 - t0, t2 - t1, t3 - t2, t3 - t0]):
                 times[k].append(v_ * 1e3)
     med = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
     print(json.dumps({"ms": times, "median_ms": med, "grounder": a.grounder, "ensemble": a.ensemble,
-                      "torch": torch.__version__, "threads": torch.get_num_threads()}))
+                      "torch": torch.__version__, "threads": torch.get_num_threads(), "device": a.device}))
 
 
 if __name__ == "__main__":

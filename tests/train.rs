@@ -93,39 +93,70 @@ fn worst_difference(a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)]) -> (f64,
 /// the same training to float tolerance: seeded runs of GIRL (MSAE grounding, K = 5 priors,
 /// trust region, actor–critic) and of the Dreamer preset, 20 updates each on each path
 /// (`girl_nn::runtime::set_fused_ops`), every weight compared.
+///
+/// The first run trains on the test device, `GIRL_TEST_DEVICE` (default `cpu`, where it takes
+/// the fused path; `scripts/gpu-check.sh` sets `cuda:0`, where every op takes its reference
+/// path on the GPU), and its checkpoint then resumes on the CPU for 10 more updates.
 #[test]
 fn fused_and_reference_paths_train_alike() {
+    let device: girl::device::DeviceSpec = std::env::var("GIRL_TEST_DEVICE")
+        .unwrap_or_else(|_| "cpu".into())
+        .parse()
+        .expect("GIRL_TEST_DEVICE: cpu, cuda:N or metal:N");
+    let tolerance = if device == girl::device::DeviceSpec::Cpu {
+        PATHS_TOLERANCE
+    } else {
+        DEVICE_TOLERANCE
+    };
     for preset in [Preset::Girl, Preset::Dreamer] {
-        let run = |fused: bool| {
+        let run = move |fused: bool, device: girl::device::DeviceSpec| {
             std::thread::spawn(move || {
                 girl::nn::runtime::set_fused_ops(fused);
-                let dir = tmp(&format!("paths-{}-{fused}", preset.name()));
+                let dir = tmp(&format!("paths-{}-{fused}-{device}", preset.name()));
                 let mut cfg = tiny("native/reacher", preset, 340);
                 cfg.env_steps_per_update = 2;
-                let mut t = Trainer::open(&dir, cfg).unwrap().quiet();
+                cfg.device = device;
+                let mut t = Trainer::open(&dir, cfg.clone()).unwrap().quiet();
                 t.run().unwrap();
                 let w = t.weights().unwrap();
-                let _ = std::fs::remove_dir_all(&dir);
-                w
+                drop(t);
+                (w, dir, cfg)
             })
             .join()
             .unwrap()
         };
-        let (fused, reference) = (run(true), run(false));
+        let (fused, dir, cfg) = run(true, device);
+        let (reference, ref_dir, _) = run(false, girl::device::DeviceSpec::Cpu);
         let worst = worst_difference(&fused, &reference);
         eprintln!(
-            "{}: fused vs reference: largest relative difference {:.2e} ({})",
+            "{}: {device} (fused where the CPU) vs the CPU reference path: largest relative difference {:.2e} ({})",
             preset.name(),
             worst.0,
             worst.1
         );
         assert!(
-            worst.0 < PATHS_TOLERANCE,
+            worst.0 < tolerance,
             "{}: {} differs by {:.2e}",
             preset.name(),
             worst.1,
             worst.0
         );
+        // the test device's checkpoint resumes on the CPU (the device is a resume-safe setting)
+        let mut more = cfg;
+        more.steps += 20;
+        more.device = girl::device::DeviceSpec::Cpu;
+        let mut t = Trainer::open(&dir, more).unwrap().quiet();
+        let summary = t.run().unwrap();
+        assert!(summary.env_steps >= 360, "{}", summary.env_steps);
+        let after = t.weights().unwrap();
+        assert!(after.iter().all(|(_, w)| w.iter().all(|x| x.is_finite())));
+        assert!(
+            worst_difference(&after, &fused).0 > 0.0,
+            "the resumed run trained"
+        );
+        drop(t);
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_dir_all(&ref_dir);
     }
 }
 
@@ -196,6 +227,10 @@ fn girl_fused_0_forces_the_reference_path() {
 /// the tensor's largest magnitude: measured 4.6e-4 with `avx2` and with `scalar` on a 2-core EPYC
 /// (docs/girl-nn.md).
 const PATHS_TOLERANCE: f64 = 2e-3;
+
+/// The same bound for another device against the CPU reference path (other GEMMs and
+/// reductions; not yet measured on a GPU, `scripts/gpu-check.sh` prints the difference).
+const DEVICE_TOLERANCE: f64 = 1e-2;
 
 #[test]
 fn msae_pretrains_on_the_prefill_before_the_first_update() {

@@ -34,14 +34,25 @@ impl Agent {
     /// the behaviour step. A non-finite loss is an error and nothing is changed.
     pub fn update(&mut self, batch: &Batch, env_step: u64) -> Result<Metrics> {
         let clock = std::time::Instant::now();
+        // a GPU runs ahead of the host: each phase's clock reads after its kernels finished
+        let dev = self.wm.device().clone();
+        let sync = || -> Result<()> {
+            if !dev.is_cpu() {
+                dev.synchronize()?;
+            }
+            Ok(())
+        };
         // --- world model -------------------------------------------------------------------
         let wm = self.world_model_step(batch, env_step)?;
+        sync()?;
         let t_wm = clock.elapsed().as_secs_f64();
         // --- imagination -------------------------------------------------------------------
         let (traj, bonus) = self.imagine_from(&wm)?;
+        sync()?;
         let t_imag = clock.elapsed().as_secs_f64() - t_wm;
         // --- behaviour ---------------------------------------------------------------------
         let mut m = self.ac.update(&traj)?;
+        sync()?;
         let t_ac = clock.elapsed().as_secs_f64() - t_wm - t_imag;
         m.insert("time_wm_ms".into(), 1e3 * t_wm);
         m.insert("time_imagine_ms".into(), 1e3 * t_imag);
