@@ -112,10 +112,27 @@ fn main() -> Result<()> {
             args.eval_every
         );
     }
-    let (spec, out) = args.grid.run_shard(&defaults)?;
+    let out = args
+        .grid
+        .out
+        .clone()
+        .unwrap_or_else(|| defaults.out.clone());
     let mut peer_failures = Vec::new();
-    if !args.grid.report_only && !args.peers.is_empty() {
-        peer_failures = run_peers(&args, &spec, &out)?;
+    if args.grid.report_only {
+        spec.save_or_check(&out)?;
+    } else if args.grid.shared() {
+        // seed by seed, the peers' runs of a seed after the grid's: a suite stopped early has
+        // every method on the same seeds
+        girl::trainer::stop_on_signals()?;
+        for &seed in &spec.seeds {
+            girl::grid::run_shared_where(&spec, &out, args.grid.quiet, |c| c.seed == seed)?;
+            peer_failures.extend(run_peers(&args, &spec, &out, Some(seed))?);
+        }
+    } else {
+        args.grid.run_shard(&defaults)?;
+        if !args.peers.is_empty() {
+            peer_failures = run_peers(&args, &spec, &out, None)?;
+        }
     }
     let opts = CurveOptions {
         eval_every: args.eval_every,
@@ -144,10 +161,10 @@ fn main() -> Result<()> {
 }
 
 /// Runs this shard's peer runs (after the grid cells: peer run k is cell `cells + k` of the
-/// deal; with `--shard any` every one no other process runs), each as
+/// deal; with `--shard any` every one no other process runs; with `only`, of that seed), each as
 /// `python scripts/sac_peer.py`, which resumes from its own checkpoint, under the run
 /// directory's `LOCK`. Returns the failed ones.
-fn run_peers(args: &Args, spec: &GridSpec, out: &Path) -> Result<Vec<String>> {
+fn run_peers(args: &Args, spec: &GridSpec, out: &Path, only: Option<u64>) -> Result<Vec<String>> {
     let (shard, of) = args.grid.shard()?;
     let shared = args.grid.shared();
     let python = std::env::var_os("VIRTUAL_ENV")
@@ -161,7 +178,7 @@ fn run_peers(args: &Args, spec: &GridSpec, out: &Path) -> Result<Vec<String>> {
     for &peer in &args.peers {
         for task in &spec.tasks {
             for &seed in &spec.seeds {
-                let mine = shared || k % of == shard;
+                let mine = (shared || k % of == shard) && only.is_none_or(|s| s == seed);
                 k += 1;
                 let dir = peer_dir(out, peer.name(), task, seed);
                 if !mine || dir.join("result.json").exists() {

@@ -291,7 +291,19 @@ pub fn run(
 /// (a slower method) do not leave a core idle as a fixed deal would. A cell that fails is
 /// recorded as in [`run`] and not tried again by this call; a stop request ends it.
 pub fn run_shared(spec: &GridSpec, out: &Path, quiet: bool) -> Result<ShardOutcome> {
-    run_cells(spec, out, &spec.cells(), quiet, true)
+    run_shared_where(spec, out, quiet, |_| true)
+}
+
+/// [`run_shared`] over the cells `keep` accepts (one seed at a time, say, so that a caller can
+/// run something else per seed between them).
+pub fn run_shared_where(
+    spec: &GridSpec,
+    out: &Path,
+    quiet: bool,
+    keep: impl Fn(&Cell) -> bool,
+) -> Result<ShardOutcome> {
+    let cells: Vec<Cell> = spec.cells().into_iter().filter(|c| keep(c)).collect();
+    run_cells(spec, out, &cells, quiet, true)
 }
 
 fn run_cells(
