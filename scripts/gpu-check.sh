@@ -49,7 +49,11 @@ for line in sys.stdin:
     cp "$target/release/examples/wall_clock" "$bin/wall_clock"
     cp "$tests" "$bin/train-tests"
     strip "$bin/wall_clock" "$bin/train-tests"
-    du -h "$bin"/wall_clock "$bin"/train-tests
+    # candle's CUDA kernels ride in the binaries as PTX text: about 62 MB each stripped, 7.5 MB
+    # with xz, which brings both under the device tool's 64 MiB
+    rm -f "$bin"/*.xz
+    xz -9 -T0 "$bin/wall_clock" "$bin/train-tests" || return 1
+    du -h "$bin"/*.xz
     echo "== carry $bin/ to the GPU machine (the device tool's carry: [\"$bin\"])"
 }
 
@@ -71,12 +75,26 @@ failed=0
 if command -v nvidia-smi >/dev/null 2>&1; then
     nvidia-smi --query-gpu=name,compute_cap,memory.total,driver_version --format=csv | tee -a "$summary"
 fi
-if [ ! -x "$bin/wall_clock" ] || [ ! -x "$bin/train-tests" ]; then
+# the carried programs are unpacked outside the checkout (gpu-check/ keeps only the .xz files,
+# which is what fits the carry)
+exe=$bin
+if [ -f "$bin/wall_clock.xz" ] && [ -f "$bin/train-tests.xz" ]; then
+    exe=${TMPDIR:-/tmp}/girl-gpu-check
+    mkdir -p "$exe"
+    for p in wall_clock train-tests; do
+        xz -dc "$bin/$p.xz" >"$exe/$p" 2>/dev/null ||
+            python3 -c 'import lzma, shutil, sys; shutil.copyfileobj(lzma.open(sys.argv[1]), open(sys.argv[2], "wb"))' \
+                "$bin/$p.xz" "$exe/$p"
+        chmod +x "$exe/$p"
+    done
+fi
+if [ ! -x "$exe/wall_clock" ] || [ ! -x "$exe/train-tests" ]; then
     command -v cargo >/dev/null 2>&1 || {
         note "no $bin/ programs and no cargo here: run 'bash scripts/gpu-check.sh --build' where cargo is, and carry $bin/"
         exit 2
     }
     build || exit 1
+    exec bash "$0" # again, with the programs built
 fi
 # the CUDA libraries the build links (cuBLAS, cuRAND, NVRTC): the system's toolkit and the
 # NVIDIA wheels of the machine's Python (its PyTorch brings them)
@@ -95,7 +113,7 @@ export LD_LIBRARY_PATH="${LD_LIBRARY_PATH:-}$libs${py_libs:+:$py_libs}"
 note "device $dev"
 # 1. the device test
 note "test: fused_and_reference_paths_train_alike on $dev"
-if GIRL_TEST_DEVICE=$dev "$bin/train-tests" fused_and_reference_paths_train_alike --nocapture \
+if GIRL_TEST_DEVICE=$dev "$exe/train-tests" fused_and_reference_paths_train_alike --nocapture \
     >"$out/tests.txt" 2>&1; then
     note "test passed"
 else
@@ -108,7 +126,7 @@ grep -h "largest relative difference" "$out/tests.txt" | tee -a "$summary"
 torch_py=${GIRL_TORCH_PYTHON:-python3}
 if "$torch_py" -c "import torch, sys; sys.exit(0 if '$dev' == 'cpu' or torch.cuda.is_available() else 1)" 2>/dev/null; then
     note "$size size, state: ours against PyTorch ($torch_py) on $dev"
-    if GIRL_TORCH_PYTHON=$torch_py "$bin/wall_clock" --device "$dev" --size "$size" --bench \
+    if GIRL_TORCH_PYTHON=$torch_py "$exe/wall_clock" --device "$dev" --size "$size" --bench \
         --rounds "$rounds" --iters 3 --warmup 1 >"$out/bench-state.md" 2>"$out/bench-state.log"; then
         cat "$out/bench-state.md" | tee -a "$summary"
         # the GIRL row: | GIRL | ours ms | PyTorch ms | ratio | ...
@@ -124,14 +142,14 @@ if "$torch_py" -c "import torch, sys; sys.exit(0 if '$dev' == 'cpu' or torch.cud
     fi
 else
     note "no PyTorch with a GPU in $torch_py: state timings without the reference"
-    "$bin/wall_clock" --device "$dev" --size "$size" --iters 3 --warmup 1 \
+    "$exe/wall_clock" --device "$dev" --size "$size" --iters 3 --warmup 1 \
         >"$out/bench-state.md" 2>&1 || failed=1
     tee -a "$summary" <"$out/bench-state.md"
 fi
 
 # 3. pixels (no PyTorch reference of the pixel iteration): ours per variant and component
 note "$size size, 64×64 pixels on $dev"
-if "$bin/wall_clock" --device "$dev" --size "$size" --obs pixels --iters 3 --warmup 1 \
+if "$exe/wall_clock" --device "$dev" --size "$size" --obs pixels --iters 3 --warmup 1 \
     --dinov2-weights girl-grounding/tests/fixtures/dinov2_tiny/model.safetensors \
     >"$out/pixels.txt" 2>&1; then
     tee -a "$summary" <"$out/pixels.txt"
