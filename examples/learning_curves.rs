@@ -98,11 +98,11 @@ fn main() -> Result<()> {
         eval_episodes: 10,
     };
     let spec = args.grid.spec(&defaults)?;
-    if spec
+    let bridged = spec
         .tasks
         .iter()
-        .any(|t| !(t.starts_with("native/") || t.starts_with("debug/")))
-    {
+        .any(|t| !(t.starts_with("native/") || t.starts_with("debug/")));
+    if bridged && !args.grid.report_only {
         GridArgs::require_bridge("learning_curves", "DeepMind Control", " -- --peers sac");
     }
     if spec.steps % args.eval_every != 0 {

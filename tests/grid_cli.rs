@@ -129,6 +129,9 @@ fn learning_curves_gather_every_run_and_a_peer_into_curves_tables_and_scores() {
         "table.md",
         "curve-native_reacher.svg",
         "curve-iqm.png",
+        "learner/native_reacher-wm_total.svg",
+        "learner/native_reacher-value_error.png",
+        "learner/native_reacher-return_scale.svg",
     ] {
         assert!(files.contains(&dir.join(f)), "{f} not written: {files:?}");
     }

@@ -580,6 +580,112 @@ pub fn write_curves(
         );
     }
     files.push(put("table.md", &md)?);
+    files.extend(write_learner(opts, spec, out, &dir.join("learner"))?);
     print!("{md}");
+    Ok(files)
+}
+
+/// The training metrics drawn per task in `curves/learner/` (the learner's side of a curve):
+/// `(metrics.jsonl key, axis label)`; `value_error` is `imag_value − imag_return`.
+pub const LEARNER_METRICS: [(&str, &str); 8] = [
+    ("wm_total", "world-model loss"),
+    ("wm_reward", "reward loss"),
+    ("imag_entropy", "actor entropy (imagined)"),
+    ("critic_loss", "critic loss"),
+    ("value_error", "value − λ-return (imagined)"),
+    ("return_scale", "return-normalisation scale"),
+    ("beta", "β (trust region)"),
+    ("drift", "drift Δ"),
+];
+
+/// Per task and metric of [`LEARNER_METRICS`]: each method's mean over seeds in bins of a tenth
+/// of the evaluation interval, with the seeds' range as the band, from the grid runs'
+/// `metrics.jsonl` (train lines). Metrics a method does not log are left out.
+pub fn write_learner(
+    opts: &CurveOptions,
+    spec: &GridSpec,
+    out: &Path,
+    dir: &Path,
+) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let bin = (opts.eval_every / 10).max(1);
+    let mut files = Vec::new();
+    for task in &spec.tasks {
+        // metric -> method -> bin -> per-seed means
+        let mut by: BTreeMap<&str, BTreeMap<String, BTreeMap<u64, Vec<f64>>>> = BTreeMap::new();
+        for cell in spec.cells().iter().filter(|c| &c.task == task) {
+            let p = spec.run_dir(out, cell).join("metrics.jsonl");
+            let Ok(text) = std::fs::read_to_string(&p) else {
+                continue;
+            };
+            // this seed's sums per metric and bin
+            let mut seed: BTreeMap<&str, BTreeMap<u64, (f64, f64)>> = BTreeMap::new();
+            for line in text.lines() {
+                let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
+                    continue;
+                };
+                if v["kind"] != "train" {
+                    continue;
+                }
+                let m = &v["metrics"];
+                let at = m["env_step"].as_f64().unwrap_or(0.0) as u64 / bin * bin;
+                for (key, _) in LEARNER_METRICS {
+                    let x = if key == "value_error" {
+                        match (m["imag_value"].as_f64(), m["imag_return"].as_f64()) {
+                            (Some(a), Some(b)) => Some(a - b),
+                            _ => None,
+                        }
+                    } else {
+                        m[key].as_f64()
+                    };
+                    if let Some(x) = x.filter(|x| x.is_finite()) {
+                        let e = seed.entry(key).or_default().entry(at).or_default();
+                        *e = (e.0 + x, e.1 + 1.0);
+                    }
+                }
+            }
+            for (key, bins) in seed {
+                let dst = by
+                    .entry(key)
+                    .or_default()
+                    .entry(cell.method.name().to_string())
+                    .or_default();
+                for (at, (sum, n)) in bins {
+                    dst.entry(at).or_default().push(sum / n);
+                }
+            }
+        }
+        for (key, label) in LEARNER_METRICS {
+            let Some(methods) = by.get(key) else { continue };
+            // in the grid's method order, the colours of the return curves
+            let series = spec
+                .methods
+                .iter()
+                .filter_map(|m| methods.get_key_value(m.name()))
+                .map(|(m, bins)| {
+                    let pts = bins
+                        .iter()
+                        .map(|(at, v)| {
+                            let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+                            let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                            (*at as f64, mean(v), lo, hi)
+                        })
+                        .collect();
+                    (m.clone(), pts)
+                })
+                .collect();
+            let fig = BandFigure {
+                title: format!("{task}: {label} (mean over seeds, their range)"),
+                x_label: "env steps".into(),
+                y_label: label.into(),
+                series,
+                markers: Vec::new(),
+            };
+            files.extend(save_bands(
+                &fig,
+                &dir.join(format!("{}-{key}", task_dir(task))),
+            )?);
+        }
+    }
     Ok(files)
 }

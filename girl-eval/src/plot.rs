@@ -331,6 +331,17 @@ impl Figure for BandFigure {
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
                 });
+            // sparse series (a learning curve's evaluations) show their points; a lone point
+            // would otherwise not show at all
+            if points.len() < 40 {
+                chart
+                    .draw_series(
+                        points
+                            .iter()
+                            .map(|p| Circle::new((p.0, p.1), 3, c.filled())),
+                    )
+                    .map_err(err)?;
+            }
         }
         for (i, (name, points)) in self.markers.iter().enumerate() {
             let c = color(self.series.len() + i);
