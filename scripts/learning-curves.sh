@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# Starts, or resumes, the learning-curve suite (examples/learning_curves.rs; docs/benchmarks.md,
+# "Learning curves against peers") in the background: one process per core with
+# `--shard any`, each taking the next run that no other one holds, SAC's runs of each seed after
+# the grid's. Every run resumes from its last checkpoint, so after an interruption (a session
+# that ended, a reboot) the same command goes on where the runs stopped. Then, at any time,
+# `bash scripts/learning-curves.sh --report` writes the curves and tables from what the runs
+# logged so far.
+#
+#   bash scripts/learning-curves.sh            # start or resume (JOBS=2 processes, nice 10)
+#   bash scripts/learning-curves.sh --report   # curves/ and the tables, now
+#   bash scripts/learning-curves.sh --stop     # SIGTERM: each run checkpoints at its episode end
+#
+# Needs the venv with SAC: bash scripts/setup-python.sh --with-sac. SEEDS (3), STEPS (100000),
+# OUT (runs/learning_curves) and ARGS (more flags for the example) shape the suite; the same
+# values must be given to every call on one OUT.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${OUT:-runs/learning_curves}
+SEEDS=${SEEDS:-3}
+STEPS=${STEPS:-100000}
+JOBS=${JOBS:-2}
+export VIRTUAL_ENV=${VIRTUAL_ENV:-$PWD/.venv} MUJOCO_GL=${MUJOCO_GL:-egl}
+export PYO3_PYTHON=${PYO3_PYTHON:-$VIRTUAL_ENV/bin/python}
+logs="$OUT/logs"
+# the binary is copied out of target/, so a rebuild does not replace it under running processes
+exe="$OUT/bin/learning_curves"
+args=(--seeds "$SEEDS" --steps "$STEPS" --peers sac --out "$OUT" ${ARGS:-})
+
+case "${1:-}" in
+--stop)
+    pkill -TERM -f "$exe" && echo "asked the suite's processes to stop" || echo "none running"
+    exit 0
+    ;;
+--report)
+    [ -x "$exe" ] || { echo "no $exe: start the suite first" >&2; exit 1; }
+    "$exe" "${args[@]}" --report-only
+    exit 0
+    ;;
+"") ;;
+*)
+    echo "usage: learning-curves.sh [--report | --stop]" >&2
+    exit 2
+    ;;
+esac
+
+if pgrep -f "$exe" >/dev/null; then
+    echo "the suite runs already ($(pgrep -fc "$exe") processes): bash $0 --report for its curves"
+    exit 0
+fi
+"$VIRTUAL_ENV/bin/python" -c "import stable_baselines3" 2>/dev/null || {
+    echo "no stable-baselines3 in $VIRTUAL_ENV: bash scripts/setup-python.sh --with-sac" >&2
+    exit 1
+}
+cargo build --release --features gymnasium --example learning_curves
+mkdir -p "$logs" "$(dirname "$exe")"
+cp target/release/examples/learning_curves "$exe"
+for i in $(seq 0 $((JOBS - 1))); do
+    nohup nice -n 10 "$exe" "${args[@]}" --shard any --quiet >>"$logs/runner-$i.log" 2>&1 &
+    sleep 2 # the first takes its cell's lock before the next looks
+done
+echo "started $JOBS runners on $OUT (logs in $logs); bash $0 --report for the curves so far"
