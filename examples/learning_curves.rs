@@ -146,13 +146,15 @@ fn main() -> Result<()> {
     for f in &files {
         eprintln!("wrote {}", f.display());
     }
-    // the grid's own report (final scores and DFM) once some cell finished
-    if spec
-        .cells()
-        .iter()
-        .any(|c| spec.run_dir(&out, c).join("result.json").exists())
-    {
+    // the grid's own report (final scores and DFM) once some method finished every task of a
+    // seed: what it aggregates are such seeds
+    if spec.has_complete_seed(&out) {
         args.grid.report(&spec, &out)?;
+    } else {
+        eprintln!(
+            "the grid's own report (SCORES.json, DFM.json in {}) waits for a method to finish every task of a seed",
+            out.display()
+        );
     }
     if !peer_failures.is_empty() {
         bail!("peer runs failed: {}", peer_failures.join("; "));
@@ -178,7 +180,8 @@ fn run_peers(args: &Args, spec: &GridSpec, out: &Path, only: Option<u64>) -> Res
     for &peer in &args.peers {
         for task in &spec.tasks {
             for &seed in &spec.seeds {
-                let mine = (shared || k % of == shard) && only.is_none_or(|s| s == seed);
+                let mine = (shared || girl::grid::in_shard(k, (shard, of)))
+                    && only.is_none_or(|s| s == seed);
                 k += 1;
                 let dir = peer_dir(out, peer.name(), task, seed);
                 if !mine || dir.join("result.json").exists() {

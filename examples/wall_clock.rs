@@ -24,7 +24,10 @@
 //! - DINOv2 inference (pixels): the frozen ViT-B/14 (random weights: the time does not depend
 //!   on them) on the env steps one update pays for (cached, the trainer's way) and on all B·T
 //!   frames of a batch (uncached, the paper's accounting); the distilled student on B·T frames
-//!   (`--frames-sample N` times both on N frames and scales to B·T).
+//!   (`--frames-sample N` times both on N frames and scales to B·T);
+//! - GIRL-Distill after retirement (pixels), measured on real updates: the teacher retires at
+//!   the first update, the replay then caches the frozen student's outputs, and an update runs
+//!   neither the teacher nor the student (the student runs on each update's new frames).
 //!
 //! With `--obs pixels` the GIRL variant needs DINOv2 weights for its grounder's projection;
 //! without `--dinov2-weights` the tiny test fixture is used (its CLS width is 32, not 768:
@@ -449,7 +452,31 @@ fn main() -> Result<()> {
                 student.forward(&all)?;
                 Ok(())
             })?;
-        dinov2 = Some((per_update, cached, uncached, student_ms));
+        let student_cached = time_ms(3, || {
+            student.forward(&few)?;
+            Ok(())
+        })?;
+        // GIRL-Distill after retirement, measured: the teacher retires at the first update
+        // (a loss below τ = 10³⁰ once), the replay's rows are recomputed as the student's
+        // outputs before the next, and the timed updates read them from the replay
+        let distilled = time_variant(
+            &a,
+            Preset::Distill,
+            &[
+                no_warm,
+                "agent.grounder.distill.start_step=0",
+                "agent.grounder.distill.tau=1e30",
+                "agent.grounder.distill.patience=1",
+            ],
+        )?;
+        dinov2 = Some((
+            per_update,
+            cached,
+            uncached,
+            student_ms,
+            student_cached,
+            distilled,
+        ));
     }
 
     let pct = |ms: f64| 100.0 * ms / base.mean;
@@ -477,7 +504,8 @@ fn main() -> Result<()> {
         girl.mean - trust.mean,
     );
     let mut girl_total = girl.mean;
-    if let Some((k, cached, uncached, _)) = dinov2 {
+    if let Some((k, cached, uncached, ..)) = &dinov2 {
+        let (k, cached, uncached) = (*k, *cached, *uncached);
         row(
             &format!("GIRL: DINOv2-B/14 inference, cached ({k} new frames per update)"),
             cached,
@@ -494,12 +522,18 @@ fn main() -> Result<()> {
         girl.std,
         pct(girl_total - base.mean)
     );
-    if let Some((_, _, _, student_ms)) = dinov2 {
-        let distill = girl.mean + student_ms;
+    if let Some((k, _, _, student_ms, student_cached, distilled)) = &dinov2 {
+        let uncached = girl.mean + student_ms;
         println!(
-            "| **GIRL-Distill total** (student CNN on the batch's {} frames in place of the cached teacher) | **{distill:.0}** | **{:+.1} %** |",
+            "| (GIRL-Distill with the student on all {} frames of the batch, uncached) | {uncached:.0} | {:+.1} % |",
             b * t,
-            pct(distill - base.mean)
+            pct(uncached - base.mean)
+        );
+        let total = distilled.mean + student_cached;
+        println!(
+            "| **GIRL-Distill total after retirement** (measured: the student's outputs cached; the student on {k} new frames per update) | **{total:.0} ± {:.0}** | **{:+.1} %** |",
+            distilled.std,
+            pct(total - base.mean)
         );
     }
     println!();
@@ -510,7 +544,10 @@ fn main() -> Result<()> {
         ("+ ensemble", &ens),
         ("+ trust region", &trust),
         ("GIRL", &girl),
-    ] {
+    ]
+    .into_iter()
+    .chain(dinov2.as_ref().map(|d| ("GIRL-Distill (retired)", &d.5)))
+    {
         println!(
             "| {name} | {:.0} | {:.0} | {:.0} | {:.0} |",
             v.phases[0], v.phases[1], v.phases[2], v.mean

@@ -20,6 +20,7 @@ use crate::replay::{Batch, StepLayout};
 use crate::Result;
 
 mod prepare;
+pub use prepare::OpenLoopPrediction;
 mod update;
 
 /// Settings of one training update that are not the parts' own.

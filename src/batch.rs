@@ -103,6 +103,18 @@ pub fn state_windows(
     ))
 }
 
+/// `[B, T, ...]` as `[B·T, ...]` (the positions of a batch as one axis).
+pub fn flat_positions(t: Option<&Tensor>) -> Result<Option<Tensor>> {
+    Ok(match t {
+        Some(t) => {
+            let mut dims = vec![t.dim(0)? * t.dim(1)?];
+            dims.extend_from_slice(&t.dims()[2..]);
+            Some(t.reshape(dims)?)
+        }
+        None => None,
+    })
+}
+
 /// The grounder's input for a replay batch, flattened to `N = B·T` positions (with the state
 /// windows a window grounder reads, and the cached features of a frozen backbone when the
 /// replay stores them).
@@ -114,19 +126,9 @@ pub fn grounder_batch(
     device: &Device,
 ) -> Result<ObsBatch> {
     let n = b.batch * b.seq;
-    let flat = |t: &Option<Tensor>| -> Result<Option<Tensor>> {
-        Ok(match t {
-            Some(t) => {
-                let mut dims = vec![n];
-                dims.extend_from_slice(&t.dims()[2..]);
-                Some(t.reshape(dims)?)
-            }
-            None => None,
-        })
-    };
     let mut batch = ObsBatch {
-        pixels: flat(&obs.pixels)?,
-        state: flat(&obs.state)?,
+        pixels: flat_positions(obs.pixels.as_ref())?,
+        state: flat_positions(obs.state.as_ref())?,
         ..Default::default()
     };
     if let GrounderInput::StateWindow { window } = grounder.input() {

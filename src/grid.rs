@@ -130,8 +130,25 @@ impl GridSpec {
     pub fn run_dir(&self, out: &Path, cell: &Cell) -> PathBuf {
         out.join("runs")
             .join(cell.method.name())
-            .join(cell.task.replace(['/', ':'], "_"))
+            .join(task_dir(&cell.task))
             .join(format!("seed-{}", cell.seed))
+    }
+
+    /// Whether some method has finished every task of some seed under `out`: the seeds
+    /// [`report`] aggregates (before that it has nothing to report).
+    pub fn has_complete_seed(&self, out: &Path) -> bool {
+        self.methods.iter().any(|&method| {
+            self.seeds.iter().any(|&seed| {
+                self.tasks.iter().all(|task| {
+                    let cell = Cell {
+                        method,
+                        task: task.clone(),
+                        seed,
+                    };
+                    self.run_dir(out, &cell).join("result.json").exists()
+                })
+            })
+        })
     }
 
     /// A cell's run configuration: the preset at the grid's size, steps and prefill, the
@@ -235,6 +252,18 @@ pub struct CellFailure {
     pub error: String,
 }
 
+/// A task id as a folder name (`dmc/cheetah-run` → `dmc_cheetah-run`), as run directories and
+/// the figures of a task name it.
+pub fn task_dir(task: &str) -> String {
+    task.replace(['/', ':'], "_")
+}
+
+/// Whether item `k` of a fixed deal belongs to shard `shard.0` of `shard.1` (round robin): the
+/// grid's cells, then whatever a caller deals after them (peer runs), continuing the count.
+pub fn in_shard(k: usize, shard: (usize, usize)) -> bool {
+    k % shard.1 == shard.0
+}
+
 /// What a shard ran: the finished cells and the failed ones.
 #[derive(Clone, Debug, Default)]
 pub struct ShardOutcome {
@@ -279,7 +308,7 @@ pub fn run(
         .cells()
         .into_iter()
         .enumerate()
-        .filter(|(k, _)| k % n == i)
+        .filter(|&(k, _)| in_shard(k, (i, n)))
         .map(|(_, c)| c)
         .collect();
     run_cells(spec, out, &cells, quiet, false)
@@ -439,7 +468,9 @@ pub fn score_of(r: &CellResult) -> f64 {
 /// The normalisation of every task of the grid: the paper's table (DMC, Adroit, MT10) where it
 /// has the task; for native tasks the measured random policy and the reward's best return; for
 /// other tasks the measured random policy and the best final return seen in the grid (said so
-/// in the table's sources).
+/// in the table's sources). Such a task with no finished run yet is left out of the table (no
+/// score of it can be normalised yet, and a partly finished grid still reports); one whose runs
+/// all finished at or below the random policy is an error.
 pub fn normalisation(
     spec: &GridSpec,
     results: &[CellResult],
@@ -459,6 +490,10 @@ pub fn normalisation(
             });
         if let Some(r) = entry {
             table.insert(task, r.clone());
+            continue;
+        }
+        let needs_runs = !task.starts_with("native/");
+        if needs_runs && !results.iter().any(|r| &r.task == task) {
             continue;
         }
         let random = random_return(task, &spec.env_options, random_episodes, 99)?;

@@ -147,6 +147,13 @@ impl AgentConfig {
     }
 }
 
+/// `loss.semantic_prior` of the presets with a real grounder (docs/benchmarks.md, "Learning
+/// curves against peers"): the prior trained on the real `c_t` alone drifts in imagination,
+/// where it reads `Ψ(h_t)`, by three to six times its drift on the real `c_t`; with half of the
+/// loss's positions on `sg Ψ(h)` GIRL learned dmc/cheetah-run faster than with none. The
+/// paper's eq:full is `--set agent.rssm.loss.semantic_prior=0`.
+pub const SEMANTIC_PRIOR: f64 = 0.5;
+
 impl Preset {
     /// The agent configuration of this preset for an env, at a size. Pixel-grounded presets
     /// (GIRL on pixels, GIRL-Distill) need DINOv2 weights in the Hugging Face layout.
@@ -263,6 +270,10 @@ impl Preset {
         if self == Self::Dreamer {
             rssm.ensemble = 1;
         }
+        if !matches!(self, Self::NoGround | Self::Dreamer) {
+            // a real grounder: half the loss's prior positions read sg Ψ(h), as imagination does
+            rssm.loss.semantic_prior = SEMANTIC_PRIOR;
+        }
         let mut actor_critic = if paper {
             ActorCriticConfig::paper()
         } else {
@@ -322,6 +333,27 @@ mod tests {
             pixels: None,
             action_dim: 2,
             tasks: 1,
+        }
+    }
+
+    /// The presets with a real grounder train half the loss's prior on Ψ(h); the constant
+    /// ones (whose Ψ only regresses the constant) do not.
+    #[test]
+    fn grounded_presets_train_the_prior_on_psi_at_half_the_positions() {
+        for size in [Size::Small, Size::Paper] {
+            for p in [
+                Preset::Girl,
+                Preset::GirlLiteral,
+                Preset::FixedBeta,
+                Preset::NoIntrinsic,
+            ] {
+                let c = p.config(size, &state_env(), None).unwrap();
+                assert_eq!(c.rssm.loss.semantic_prior, SEMANTIC_PRIOR, "{p:?}");
+            }
+            for p in [Preset::NoGround, Preset::Dreamer] {
+                let c = p.config(size, &state_env(), None).unwrap();
+                assert_eq!(c.rssm.loss.semantic_prior, 0.0, "{p:?}");
+            }
         }
     }
 

@@ -171,6 +171,9 @@ pub struct Replay {
     cols: Columns,
     total: u64,
     saved_chunks: u64,
+    /// Which features the `features` column holds ([`girl_traits::FeatureCache::generation`]):
+    /// 0 for a new or loaded replay, whatever the rows on disk hold.
+    feature_generation: u64,
 }
 
 /// `MemAvailable` of `/proc/meminfo` in bytes (Linux; `None` elsewhere).
@@ -217,7 +220,60 @@ impl Replay {
             cols: Columns::default(),
             total: 0,
             saved_chunks: 0,
+            feature_generation: 0,
         })
+    }
+
+    /// Which generation of cached features the rows are taken to hold (0 for a new or loaded
+    /// replay; [`Replay::refresh_features`] sets it).
+    pub fn feature_generation(&self) -> u64 {
+        self.feature_generation
+    }
+
+    /// Recomputes the cached features of every stored row, oldest first, in runs of at most
+    /// `chunk` consecutive rows: `features` gets each run as a batch of one sequence (raw rows,
+    /// first row not marked) and returns its `rows × feature_dim` features. Then the replay
+    /// holds `generation`. Used when the cached function changes (a distilling grounder that
+    /// retired its teacher); rows pushed later carry the new features already. The chunks on
+    /// disk keep what they were written with: a loaded replay is refreshed again.
+    pub fn refresh_features(
+        &mut self,
+        generation: u64,
+        chunk: usize,
+        mut features: impl FnMut(&Batch) -> Result<Vec<f32>>,
+    ) -> Result<()> {
+        let fd = self.layout.feature_dim;
+        if fd == 0 || chunk == 0 {
+            return Err(TraitsError::invalid(
+                "replay feature refresh",
+                "needs a feature column and a positive chunk",
+            )
+            .into());
+        }
+        let cap = self.config.capacity as u64;
+        let mut row = self.total - self.len() as u64;
+        while row < self.total {
+            let rows = (self.total - row).min(chunk as u64) as usize;
+            let b = self.gather(&[row], rows, false);
+            let f = features(&b)?;
+            if f.len() != rows * fd {
+                return Err(TraitsError::shape("refreshed features", rows * fd, f.len()).into());
+            }
+            if let Some(v) = f.iter().find(|v| !v.is_finite()) {
+                return Err(TraitsError::NonFinite {
+                    what: format!("refreshed features of replay row {row}"),
+                    value: f64::from(*v),
+                }
+                .into());
+            }
+            for (k, src) in f.chunks_exact(fd).enumerate() {
+                let s = ((row + k as u64) % cap) as usize;
+                self.cols.features[s * fd..(s + 1) * fd].copy_from_slice(src);
+            }
+            row += rows as u64;
+        }
+        self.feature_generation = generation;
+        Ok(())
     }
 
     /// The step layout.

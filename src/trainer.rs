@@ -350,6 +350,11 @@ impl Trainer {
         &self.agent
     }
 
+    /// Env steps trained so far (as of the loaded checkpoint, for a read-only trainer).
+    pub fn env_step(&self) -> u64 {
+        self.state.env_step
+    }
+
     /// Task `task`'s replay.
     pub fn replay(&self, task: usize) -> Option<&Replay> {
         self.replays.get(task)
@@ -483,6 +488,10 @@ impl Trainer {
                         {
                             log(state, "pretrain", pretrain_metrics(steps, &losses, t0))?;
                         }
+                        // rows cached under another generation of the grounder's features
+                        // (a distilling grounder that just retired its teacher; a replay
+                        // loaded after it) are computed again before they are read
+                        agent.sync_replay_features(replays)?;
                         let batch = sample(replays, cfg, agent.history_rows(), sample_noise)?;
                         let m = agent.update(&batch, state.env_step)?;
                         state.updates += 1;

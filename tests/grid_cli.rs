@@ -72,6 +72,11 @@ fn learning_curves_gather_every_run_and_a_peer_into_curves_tables_and_scores() {
     };
     let done = girl::grid::run(&spec, &out, (0, 1), true).unwrap();
     assert!(done.failures.is_empty());
+    assert!(spec.has_complete_seed(&out));
+    // a second task nobody ran yet: no seed is complete, the grid's report waits
+    let mut wider = spec.clone();
+    wider.tasks.push("debug/line".into());
+    assert!(!wider.has_complete_seed(&out));
     // two peer runs as scripts/sac_peer.py leaves them: one finished, one cut short
     for (seed, evals) in [(0u64, 3usize), (1, 2)] {
         let dir = peer_dir(&out, "SAC", "native/reacher", seed);

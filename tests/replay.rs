@@ -309,3 +309,46 @@ fn window_grounding_matches_the_episode_stream() {
         "without history the first positions differ ({without})"
     );
 }
+
+/// A refresh recomputes every stored row from its own observation, across the ring's wrap, in
+/// runs of at most the chunk; a wrong length or a non-finite feature is an error that leaves
+/// the generation as it was; a loaded replay is of generation 0 again.
+#[test]
+fn a_feature_refresh_recomputes_every_stored_row() {
+    let mut r = Replay::new(layout(), cfg(50)).unwrap();
+    for g in 0..137 {
+        push(&mut r, g);
+    }
+    assert_eq!(r.feature_generation(), 0);
+    // the new feature of a row: its state's first entry (= g) times 10, from the batch itself
+    let mut runs = Vec::new();
+    r.refresh_features(1, 16, |b| {
+        runs.push(b.seq);
+        assert_eq!(b.batch, 1);
+        assert!(
+            b.is_first[0] == 0.0 || b.states[0] as u64 % 7 == 0,
+            "first row marked"
+        );
+        Ok(b.states.chunks(3).flat_map(|s| [s[0] * 10.0; 4]).collect())
+    })
+    .unwrap();
+    assert_eq!(runs, [16, 16, 16, 2]);
+    assert_eq!(r.feature_generation(), 1);
+    let all = r.window(0, 50).unwrap();
+    for (t, f) in all.features.chunks(4).enumerate() {
+        assert_eq!(f, [(87 + t) as f32 * 10.0; 4], "row {}", 87 + t);
+    }
+    let before = r.clone();
+    let short = r.refresh_features(2, 16, |b| Ok(vec![0.0; b.seq]));
+    assert!(short.is_err());
+    let nan = r.refresh_features(2, 16, |b| Ok(vec![f32::NAN; b.seq * 4]));
+    assert!(nan.is_err());
+    assert_eq!(r.feature_generation(), 1);
+    assert_eq!(r.window(0, 16).unwrap(), before.window(0, 16).unwrap());
+    assert!(r.refresh_features(2, 0, |_| Ok(Vec::new())).is_err());
+    let dir = tmpdir("refresh");
+    r.save(&dir).unwrap();
+    let loaded = Replay::load(&dir, layout(), cfg(50)).unwrap();
+    assert_eq!(loaded.feature_generation(), 0);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -623,10 +623,8 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
         !init.is_empty(),
         "the student's weights are in the checkpoint"
     );
-    assert!(
-        t.agent().grounder().cache().is_some(),
-        "the teacher grounds first"
-    );
+    let generation = |t: &Trainer| t.agent().grounder().cache().map(|c| c.generation());
+    assert_eq!(generation(&t), Some(0), "the teacher grounds first");
     t.run().unwrap();
     let want = t.weights().unwrap();
     assert!(
@@ -642,10 +640,52 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
         .filter_map(|l| l["metrics"]["grounder_loss"].as_f64())
         .collect();
     eprintln!("distillation losses: {losses:?}");
-    assert!(
-        t.agent().grounder().cache().is_none(),
-        "the teacher never retired"
-    );
+    assert_eq!(generation(&t), Some(1), "the teacher never retired");
+    // after retirement the replay holds the frozen student's outputs, every row of it (the
+    // oldest ones were computed again at retirement), and an update reads them from there
+    let replay = t.replay(0).unwrap();
+    assert_eq!(replay.feature_generation(), 1);
+    let layout = *t.agent().layout();
+    let dev = candle_core::Device::Cpu;
+    let g = t.agent().grounder();
+    for offset in [0, replay.len() - 8] {
+        let b = replay.window(offset, 8).unwrap();
+        let obs = girl::batch::observations(&b, &layout, &dev).unwrap();
+        let input = girl::batch::grounder_batch(g, &b, &obs, &layout, &dev).unwrap();
+        let cached = input
+            .features
+            .clone()
+            .expect("the update reads cached features");
+        let fresh = g
+            .cache()
+            .unwrap()
+            .features(&girl::traits::ObsBatch {
+                pixels: input.pixels.clone(),
+                ..Default::default()
+            })
+            .unwrap();
+        assert_eq!(
+            cached.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            fresh.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            "rows {offset}..: the cached student outputs are not the student's"
+        );
+        let from_cache = g.ground(&input).unwrap();
+        let from_frames = g
+            .ground(&girl::traits::ObsBatch {
+                pixels: input.pixels.clone(),
+                ..Default::default()
+            })
+            .unwrap();
+        let diff = (from_cache - from_frames)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert_eq!(diff, 0.0, "grounding from the cache differs by {diff}");
+    }
     assert!(losses.len() >= 5, "{} distillation updates", losses.len());
     assert!(losses[0] > DISTILL_TAU, "the first loss is already below τ");
     assert!(losses[losses.len() - 5..].iter().all(|&l| l < DISTILL_TAU));
@@ -658,7 +698,7 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
     for steps in [400, 600, 700] {
         let mut t = Trainer::open(&b, cfg(steps)).unwrap().quiet();
         t.run().unwrap();
-        let retired = t.agent().grounder().cache().is_none();
+        let retired = generation(&t) == Some(1);
         assert_eq!(
             retired,
             steps > 400,
@@ -691,4 +731,57 @@ fn trust_rule_overrides() {
     assert!(cfg
         .with_overrides(&["agent.rssm.loss.free_nats=0.0".into()])
         .is_err());
+}
+
+/// Open-loop predictions on a held-out episode, read-only on a saved run: one per conditioning,
+/// of the requested horizon, with the real rewards and states beside the predicted ones; the
+/// roll on Ψ(h) is not the roll on the real c_t; nothing of the run changes.
+#[test]
+fn open_loop_predictions_compare_the_model_with_a_real_episode() {
+    use girl_rssm::RollGrounding;
+    let dir = tmp("open-loop");
+    let mut cfg = tiny("native/reach", Preset::Girl, 340);
+    cfg.grounder_pretrain_steps = 5;
+    let mut t = Trainer::open(&dir, cfg).unwrap().quiet();
+    t.run().unwrap();
+    let (before, steps) = (t.weights().unwrap(), t.env_step());
+    assert!(steps >= 340, "a run stops at the end of an episode");
+    // the evaluation logs eq:dfm's DFM and the one of imagination's rolls (on Ψ(h))
+    let text = std::fs::read_to_string(t.metrics_path()).unwrap();
+    let eval = text
+        .lines()
+        .rev()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|l| l["kind"] == "eval")
+        .expect("a final evaluation");
+    let (real, imagined) = (
+        eval["metrics"]["dfm"].as_f64().unwrap(),
+        eval["metrics"]["dfm_imagined"].as_f64().unwrap(),
+    );
+    assert!(real.is_finite() && imagined.is_finite() && real != imagined);
+    drop(t);
+    let mut r = Trainer::resume(&dir).unwrap().quiet();
+    let (preds, ret) = r
+        .open_loop(0, 0, 30, &[RollGrounding::Real, RollGrounding::Semantic])
+        .unwrap();
+    assert!(ret.is_finite());
+    assert_eq!(preds.len(), 2);
+    let d = r.agent().layout().state_dim;
+    for p in &preds {
+        assert_eq!(p.prefix, 5);
+        assert_eq!(p.reward_real.len(), 30);
+        assert_eq!(p.reward_pred.len(), 30);
+        assert_eq!(p.drift.len(), 30);
+        assert_eq!(p.state_real.len(), 30);
+        assert!(p.state_pred.iter().all(|s| s.len() == d));
+        assert!(p.drift.iter().all(|x| x.is_finite() && *x >= 0.0));
+    }
+    assert_eq!(preds[0].reward_real, preds[1].reward_real, "one episode");
+    assert_eq!(preds[0].state_real, preds[1].state_real);
+    assert_ne!(preds[0].state_pred, preds[1].state_pred, "Ψ(h) is not c_t");
+    assert_eq!(r.env_step(), steps);
+    assert_same_weights(&before, &r.weights().unwrap());
+    assert!(r.open_loop(1, 0, 30, &[RollGrounding::Real]).is_err());
+    assert!(r.open_loop(0, 0, 0, &[RollGrounding::Real]).is_err());
+    let _ = std::fs::remove_dir_all(&dir);
 }

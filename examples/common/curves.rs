@@ -7,7 +7,8 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use girl::grid::{Cell, GridSpec};
+use girl::grid::{task_dir, Cell, GridSpec};
+use girl_eval::metrics::mean_of;
 use girl_eval::plot::{save_bands, BandFigure, BandPoint};
 use girl_eval::{Aggregate, Bootstrap, Interval, ScoreMatrix, ScoreSet};
 
@@ -43,11 +44,9 @@ pub struct RunCurve {
     pub wall_s: f64,
     /// Whether the run finished (`result.json`).
     pub finished: bool,
-}
-
-/// A task id as a folder name.
-pub fn task_dir(task: &str) -> String {
-    task.replace(['/', ':'], "_")
+    /// The learner's metrics of [`LEARNER_METRICS`] from the train lines: metric → bin start
+    /// (a tenth of the evaluation interval) → the bin's mean (empty for peers).
+    pub learner: BTreeMap<&'static str, BTreeMap<u64, f64>>,
 }
 
 /// Where a peer's run lives.
@@ -93,6 +92,7 @@ pub fn collect(opts: &CurveOptions, spec: &GridSpec, out: &Path) -> Result<Vec<R
                     env_steps: v["env_steps"].as_u64().unwrap_or(0),
                     wall_s: v["wall_s"].as_f64().unwrap_or(0.0),
                     finished: dir.join("result.json").exists(),
+                    learner: BTreeMap::new(),
                 });
             }
         }
@@ -109,6 +109,9 @@ fn grid_curve(spec: &GridSpec, out: &Path, cell: &Cell, every: u64) -> Result<Op
     let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
     let (mut evals, mut env_steps) = (BTreeMap::new(), 0u64);
     let (mut wall, mut last_wall) = (0.0f64, 0.0f64);
+    let bin = (every / 10).max(1);
+    // metric -> bin -> (sum, count)
+    let mut sums: BTreeMap<&'static str, BTreeMap<u64, (f64, f64)>> = BTreeMap::new();
     for line in text.lines() {
         // a line cut by a crash mid-write is skipped (the run resumes before it)
         let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
@@ -123,6 +126,23 @@ fn grid_curve(spec: &GridSpec, out: &Path, cell: &Cell, every: u64) -> Result<Op
                 wall += last_wall;
             }
             last_wall = w;
+        }
+        if v["kind"] == "train" {
+            let at = step / bin * bin;
+            for (key, _) in LEARNER_METRICS {
+                let x = if key == "value_error" {
+                    match (m["imag_value"].as_f64(), m["imag_return"].as_f64()) {
+                        (Some(a), Some(b)) => Some(a - b),
+                        _ => None,
+                    }
+                } else {
+                    m[key].as_f64()
+                };
+                if let Some(x) = x.filter(|x| x.is_finite()) {
+                    let e = sums.entry(key).or_default().entry(at).or_default();
+                    *e = (e.0 + x, e.1 + 1.0);
+                }
+            }
         }
         if v["kind"] == "eval" {
             if let Some(r) = m["eval_return"].as_f64() {
@@ -144,6 +164,15 @@ fn grid_curve(spec: &GridSpec, out: &Path, cell: &Cell, every: u64) -> Result<Op
         env_steps,
         wall_s: wall + last_wall,
         finished: dir.join("result.json").exists(),
+        learner: sums
+            .into_iter()
+            .map(|(k, bins)| {
+                (
+                    k,
+                    bins.into_iter().map(|(at, (s, n))| (at, s / n)).collect(),
+                )
+            })
+            .collect(),
     }))
 }
 
@@ -191,10 +220,6 @@ pub fn normalise(task: &str, ret: f64) -> f64 {
     } else {
         ret
     }
-}
-
-fn mean(v: &[f64]) -> f64 {
-    v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
 /// method → task → step → (seed, return).
@@ -384,11 +409,16 @@ pub fn write_curves(
                 let pts: Vec<(f64, f64)> = by_step
                     .iter()
                     .filter(|(s, _)| in_range(s))
-                    .map(|(s, v)| (*s as f64, mean(v)))
+                    .map(|(s, v)| (*s as f64, mean_of(v)))
                     .collect();
                 for (s, v) in by_step.iter().filter(|(s, _)| in_range(s)) {
                     let vs: Vec<String> = v.iter().map(|x| format!("{x:.1}")).collect();
-                    let _ = writeln!(md, "| {pm} | {s} | {:.1} | {} |", mean(v), vs.join(" / "));
+                    let _ = writeln!(
+                        md,
+                        "| {pm} | {s} | {:.1} | {} |",
+                        mean_of(v),
+                        vs.join(" / ")
+                    );
                 }
                 markers.push((format!("{pm} (published)"), pts));
             }
@@ -515,12 +545,12 @@ pub fn write_curves(
                     .and_then(|x| x.get(&step)),
                 p.get("DreamerV3").and_then(|x| x.get(&step)),
             ) {
-                let g = mean(&girl.iter().map(|p| p.1).collect::<Vec<_>>());
+                let g = mean_of(&girl.iter().map(|p| p.1).collect::<Vec<_>>());
                 let _ = writeln!(
                     md,
                     "- {t} at {step}: GIRL {g:.1} vs DreamerV3 published {:.1}: {}",
-                    mean(d3),
-                    if g >= mean(d3) { "met" } else { "not met" }
+                    mean_of(d3),
+                    if g >= mean_of(d3) { "met" } else { "not met" }
                 );
             }
         }
@@ -534,8 +564,8 @@ pub fn write_curves(
                     .filter(|(step, _)| **step >= 2 * opts.eval_every)
                     .filter_map(|(step, v)| {
                         let sv = s.get(step)?;
-                        let gm = mean(&v.iter().map(|p| p.1).collect::<Vec<_>>());
-                        let sm = mean(&sv.iter().map(|p| p.1).collect::<Vec<_>>());
+                        let gm = mean_of(&v.iter().map(|p| p.1).collect::<Vec<_>>());
+                        let sm = mean_of(&sv.iter().map(|p| p.1).collect::<Vec<_>>());
                         (gm <= sm).then_some(*step)
                     })
                     .collect();
@@ -580,14 +610,14 @@ pub fn write_curves(
         );
     }
     files.push(put("table.md", &md)?);
-    files.extend(write_learner(opts, spec, out, &dir.join("learner"))?);
+    files.extend(write_learner(spec, runs, &dir.join("learner"))?);
     print!("{md}");
     Ok(files)
 }
 
 /// The training metrics drawn per task in `curves/learner/` (the learner's side of a curve):
 /// `(metrics.jsonl key, axis label)`; `value_error` is `imag_value − imag_return`.
-pub const LEARNER_METRICS: [(&str, &str); 8] = [
+pub const LEARNER_METRICS: [(&str, &str); 9] = [
     ("wm_total", "world-model loss"),
     ("wm_reward", "reward loss"),
     ("imag_entropy", "actor entropy (imagined)"),
@@ -595,63 +625,28 @@ pub const LEARNER_METRICS: [(&str, &str); 8] = [
     ("value_error", "value − λ-return (imagined)"),
     ("return_scale", "return-normalisation scale"),
     ("beta", "β (trust region)"),
+    ("delta", "δ (trust region, above the free nats)"),
     ("drift", "drift Δ"),
 ];
 
 /// Per task and metric of [`LEARNER_METRICS`]: each method's mean over seeds in bins of a tenth
-/// of the evaluation interval, with the seeds' range as the band, from the grid runs'
-/// `metrics.jsonl` (train lines). Metrics a method does not log are left out.
-pub fn write_learner(
-    opts: &CurveOptions,
-    spec: &GridSpec,
-    out: &Path,
-    dir: &Path,
-) -> Result<Vec<PathBuf>> {
+/// of the evaluation interval, with the seeds' range as the band, from what [`collect`] read of
+/// the grid runs' `metrics.jsonl` (train lines). Metrics a method does not log are left out.
+pub fn write_learner(spec: &GridSpec, runs: &[RunCurve], dir: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let bin = (opts.eval_every / 10).max(1);
     let mut files = Vec::new();
     for task in &spec.tasks {
         // metric -> method -> bin -> per-seed means
         let mut by: BTreeMap<&str, BTreeMap<String, BTreeMap<u64, Vec<f64>>>> = BTreeMap::new();
-        for cell in spec.cells().iter().filter(|c| &c.task == task) {
-            let p = spec.run_dir(out, cell).join("metrics.jsonl");
-            let Ok(text) = std::fs::read_to_string(&p) else {
-                continue;
-            };
-            // this seed's sums per metric and bin
-            let mut seed: BTreeMap<&str, BTreeMap<u64, (f64, f64)>> = BTreeMap::new();
-            for line in text.lines() {
-                let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
-                    continue;
-                };
-                if v["kind"] != "train" {
-                    continue;
-                }
-                let m = &v["metrics"];
-                let at = m["env_step"].as_f64().unwrap_or(0.0) as u64 / bin * bin;
-                for (key, _) in LEARNER_METRICS {
-                    let x = if key == "value_error" {
-                        match (m["imag_value"].as_f64(), m["imag_return"].as_f64()) {
-                            (Some(a), Some(b)) => Some(a - b),
-                            _ => None,
-                        }
-                    } else {
-                        m[key].as_f64()
-                    };
-                    if let Some(x) = x.filter(|x| x.is_finite()) {
-                        let e = seed.entry(key).or_default().entry(at).or_default();
-                        *e = (e.0 + x, e.1 + 1.0);
-                    }
-                }
-            }
-            for (key, bins) in seed {
+        for r in runs.iter().filter(|r| &r.task == task) {
+            for (key, bins) in &r.learner {
                 let dst = by
                     .entry(key)
                     .or_default()
-                    .entry(cell.method.name().to_string())
+                    .entry(r.method.clone())
                     .or_default();
-                for (at, (sum, n)) in bins {
-                    dst.entry(at).or_default().push(sum / n);
+                for (&at, &v) in bins {
+                    dst.entry(at).or_default().push(v);
                 }
             }
         }
@@ -668,7 +663,7 @@ pub fn write_learner(
                         .map(|(at, v)| {
                             let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
                             let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                            (*at as f64, mean(v), lo, hi)
+                            (*at as f64, mean_of(v), lo, hi)
                         })
                         .collect();
                     (m.clone(), pts)

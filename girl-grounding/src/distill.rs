@@ -18,6 +18,9 @@
 //! * After retirement `c = LN(Φ̂_ζ(o) + b_proj)` with the teacher's `b_proj` and LN, so `c`
 //!   keeps the form of eq:ct with the student in place of `W_proj Φ`. The student is then
 //!   frozen (no target any more); `b_proj` and the LN keep training.
+//! * The replay caches the teacher's Φ(o) before retirement and the frozen student's `Φ̂_ζ(o)`
+//!   after it ([`FeatureCache::generation`] 0, then 1; the agent recomputes the stored rows once
+//!   when it changes), so after retirement an update runs neither the teacher nor the student.
 
 use std::collections::HashMap;
 
@@ -233,20 +236,46 @@ impl Distilling {
         self.criterion.retired_at()
     }
 
+    /// The first `cols` columns of cached rows `[N, feature_dim]` (the teacher's Φ(o) before
+    /// retirement, the student's outputs after it).
+    fn cached_columns(&self, f: &Tensor, cols: usize) -> girl_traits::Result<Tensor> {
+        let width = FeatureCache::feature_dim(self);
+        match f.dims() {
+            &[n, d] if n > 0 && d == width => Ok(f.narrow(1, 0, cols)?.detach()),
+            dims => Err(girl_traits::Error::invalid(
+                "ObsBatch.features",
+                format!("cached features {dims:?}, expected [N ≥ 1, {width}]"),
+            )),
+        }
+    }
+
+    /// The teacher's feature (CLS) width.
+    fn teacher_width(&self) -> usize {
+        FeatureCache::feature_dim(&self.teacher)
+    }
+
+    /// `Φ̂_ζ(o)` `[N, d_g]` of the frames in `obs`, detached.
+    fn student_outputs(&self, obs: &ObsBatch) -> girl_traits::Result<Tensor> {
+        let pixels = obs.pixels.as_ref().ok_or_else(|| {
+            girl_traits::Error::invalid("ObsBatch.pixels", "the distilled grounder needs frames")
+        })?;
+        Ok(self.student.forward(pixels)?.detach())
+    }
+
     /// eq:distill for frames `[N, C, H, W]`: `mean_t ‖Φ̂(o_t) − sg(W_proj Φ(o_t))‖²`.
     pub fn distill_loss(&self, pixels: &Tensor) -> Result<Tensor> {
         self.distill_loss_cached(pixels, None)
     }
 
-    /// [`Distilling::distill_loss`] with the teacher's features Φ(o_t) `[N, d_c]` taken from a
-    /// cache when given (the teacher then does not run).
+    /// [`Distilling::distill_loss`] with the teacher's features Φ(o_t) taken from cached rows
+    /// `[N, feature_dim]` when given (the teacher then does not run).
     pub fn distill_loss_cached(
         &self,
         pixels: &Tensor,
         features: Option<&Tensor>,
     ) -> Result<Tensor> {
         let phi = match features {
-            Some(f) => self.teacher.checked_features(f)?,
+            Some(f) => self.cached_columns(f, self.teacher_width())?,
             None => self.teacher.features(pixels)?,
         };
         let target = self.teacher.projection().linear_no_bias(&phi)?.detach();
@@ -285,14 +314,23 @@ impl Grounder for Distilling {
         GrounderInput::Pixels
     }
 
+    /// Before retirement the teacher's grounding (from cached features when given). After it
+    /// `LN(Φ̂_ζ(o) + b_proj)`, with `Φ̂_ζ(o)` from the cached features when given (the student's
+    /// outputs in their first `d_g` columns, [`FeatureCache::generation`] 1), else from the frames.
     fn ground(&self, obs: &ObsBatch) -> girl_traits::Result<Tensor> {
         if self.retired_at().is_none() {
-            return self.teacher.ground(obs);
+            return match &obs.features {
+                Some(f) => {
+                    let phi = self.cached_columns(f, self.teacher_width())?;
+                    Ok(self.teacher.project(&phi)?)
+                }
+                None => self.teacher.ground(obs),
+            };
         }
-        let pixels = obs.pixels.as_ref().ok_or_else(|| {
-            girl_traits::Error::invalid("ObsBatch.pixels", "the distilled grounder needs frames")
-        })?;
-        let y = self.student.forward(pixels)?.detach();
+        let y = match &obs.features {
+            Some(f) => self.cached_columns(f, self.dim())?,
+            None => self.student_outputs(obs)?,
+        };
         Ok(self.teacher.projection().finish(&y)?)
     }
 
@@ -303,13 +341,10 @@ impl Grounder for Distilling {
         self.teacher.projection().vars()
     }
 
-    /// The teacher's cached features until the teacher retires, then none.
+    /// The teacher's features until the teacher retires, then the frozen student's outputs
+    /// ([`FeatureCache::generation`] 0, then 1).
     fn cache(&self) -> Option<&dyn FeatureCache> {
-        if self.retired_at().is_some() {
-            None
-        } else {
-            Some(self)
-        }
+        Some(self)
     }
 
     fn training(&self) -> Option<&dyn GrounderTraining> {
@@ -321,14 +356,34 @@ impl Grounder for Distilling {
     }
 }
 
+/// One column width for the grounder's life, `max(CLS width, d_g)`: a row holds the teacher's
+/// Φ(o) before retirement and the student's `d_g` outputs after it, each followed by zeros to
+/// the width, so that a replay keeps its layout and an update after retirement reads `Φ̂_ζ(o)`
+/// from the replay instead of running the student on every frame of the batch.
 impl FeatureCache for Distilling {
-    /// The teacher's CLS width.
+    /// `max(CLS width, d_g)`.
     fn feature_dim(&self) -> usize {
-        FeatureCache::feature_dim(&self.teacher)
+        self.teacher_width().max(self.dim())
     }
 
+    /// `[Φ(o), 0]` before retirement, `[Φ̂_ζ(o), 0]` after it.
     fn features(&self, obs: &ObsBatch) -> girl_traits::Result<Tensor> {
-        FeatureCache::features(&self.teacher, obs)
+        let y = if self.retired_at().is_none() {
+            FeatureCache::features(&self.teacher, obs)?
+        } else {
+            self.student_outputs(obs)?
+        };
+        let (n, d) = y.dims2()?;
+        let pad = FeatureCache::feature_dim(self) - d;
+        if pad == 0 {
+            return Ok(y);
+        }
+        let zeros = Tensor::zeros((n, pad), y.dtype(), y.device())?;
+        Ok(Tensor::cat(&[&y, &zeros], 1)?)
+    }
+
+    fn generation(&self) -> u64 {
+        u64::from(self.retired_at().is_some())
     }
 }
 

@@ -207,4 +207,38 @@ mod tests {
             .unwrap();
         assert_eq!(y.dims(), [2, 128]);
     }
+
+    /// A frame's outputs do not depend on the batch it is in, to the bit: the replay caches
+    /// them row by row as steps arrive and in runs of rows when it refreshes
+    /// (`FeatureCache`'s contract). Variant-sensitive: scripts/test-kernels.sh runs it per
+    /// kernel variant.
+    #[test]
+    fn outputs_do_not_depend_on_the_batch() {
+        let dev = Device::Cpu;
+        let s = StudentCnn::new(&StudentConfig::small(), &dev).unwrap();
+        // the zero-initialised second convolutions would hide half the net
+        let mut noise = Noise::new(3);
+        for v in s.vars() {
+            let w = noise.randn(v.dims(), DType::F32, &dev).unwrap();
+            v.set(&w.affine(0.1, 0.0).unwrap()).unwrap();
+        }
+        let x = noise.rand((37, 3, 64, 64), DType::F32, &dev).unwrap();
+        let all = s.forward(&x).unwrap().to_vec2::<f32>().unwrap();
+        assert!(all[0].iter().any(|v| *v != 0.0));
+        for (start, len) in [(0, 1), (5, 1), (36, 1), (30, 7), (3, 16)] {
+            let part = s
+                .forward(&x.narrow(0, start, len).unwrap())
+                .unwrap()
+                .to_vec2::<f32>()
+                .unwrap();
+            for (k, row) in part.iter().enumerate() {
+                assert_eq!(
+                    row,
+                    &all[start + k],
+                    "frame {} in a batch of {len}",
+                    start + k
+                );
+            }
+        }
+    }
 }

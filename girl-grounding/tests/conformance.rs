@@ -7,7 +7,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use girl_grounding::*;
 use girl_traits::testing::check_grounder;
-use girl_traits::{Grounder, GrounderInput, GrounderTraining, Noise, ObsBatch};
+use girl_traits::{FeatureCache, Grounder, GrounderInput, GrounderTraining, Noise, ObsBatch};
 
 fn tiny_backbone() -> Arc<Dinov2Backbone> {
     let cfg = Dinov2Config {
@@ -233,6 +233,7 @@ fn distilling_conforms_before_and_after_retirement() {
     .unwrap();
     let obs = frames(3, 32);
     check_grounder(&g, &obs).unwrap();
+    assert_eq!(g.cache().map(|c| c.generation()), Some(0));
     let teacher_c = values(&g.ground(&obs).unwrap());
     let px = obs.pixels.as_ref().unwrap().clone();
     let w_before = values(&g.teacher().projection().linear.w);
@@ -259,7 +260,20 @@ fn distilling_conforms_before_and_after_retirement() {
         w_before,
         "distillation moved W_proj (sg violated)"
     );
+    // after retirement the cache holds the student's outputs: generation 1, same width
     check_grounder(&g, &obs).unwrap();
+    let cache = g.cache().expect("the student's outputs are cached");
+    assert_eq!(cache.generation(), 1);
+    let rows = cache.features(&obs).unwrap();
+    assert_eq!(
+        rows.dims()[1],
+        FeatureCache::feature_dim(g.teacher()).max(8)
+    );
+    assert_eq!(
+        values(&rows.narrow(1, 0, 8).unwrap()),
+        values(&g.student().forward(&px).unwrap()),
+        "the cached rows are not the student's outputs"
+    );
     assert_ne!(
         values(&g.ground(&obs).unwrap()),
         teacher_c,

@@ -106,6 +106,13 @@ pub struct LossConfig {
     pub kl_balance: f64,
     /// Estimators of EIG and RPL for the trust region's statistics.
     pub signals: SignalConfig,
+    /// Share of positions, drawn per position and update, whose prior is conditioned in the
+    /// loss on the semantic head's `sg Ψ(h_t)` instead of the real `c_t` (not in the paper: 0,
+    /// eq:full as written). Imagination conditions on `Ψ(h)`; a prior trained on the real `c_t`
+    /// only learns to lean on what `c_t` knows of the current observation, which `Ψ(h)` cannot
+    /// know, and its imagined rolls drift far more than its open-loop rolls on real `c_t`
+    /// (docs/benchmarks.md, "Learning curves against peers").
+    pub semantic_prior: f64,
 }
 
 impl Default for LossConfig {
@@ -118,6 +125,7 @@ impl Default for LossConfig {
             free_nats: 1.0,
             kl_balance: 0.8,
             signals: SignalConfig::default(),
+            semantic_prior: 0.0,
         }
     }
 }
@@ -293,11 +301,13 @@ impl RssmConfig {
                 return Err(invalid(what, format!("{v} is not a non-negative number")));
             }
         }
-        if !(0.0..=1.0).contains(&l.kl_balance) {
-            return Err(invalid(
-                "loss.kl_balance",
-                format!("{} is outside [0, 1]", l.kl_balance),
-            ));
+        for (what, v) in [
+            ("loss.kl_balance", l.kl_balance),
+            ("loss.semantic_prior", l.semantic_prior),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(invalid(what, format!("{v} is outside [0, 1]")));
+            }
         }
         Ok(())
     }

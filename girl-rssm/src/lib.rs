@@ -54,5 +54,5 @@ pub use loss::{Loss, LossMetrics};
 pub use model::{LatentState, Observations, Posterior, Rssm, SequenceBatch};
 pub use params::ParamGroup;
 pub use prior::EnsemblePrior;
-pub use rollout::{Dfm, Imagined, OpenLoop};
+pub use rollout::{Dfm, Imagined, OpenLoop, RollGrounding};
 pub use train::{ModelTrainer, StepOutput};

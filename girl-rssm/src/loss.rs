@@ -4,6 +4,7 @@
 use candle_core::{DType, Tensor};
 use girl_traits::Signals;
 use girl_traits::{softplus, DiagGaussian, DriftStats, Noise, TrustRegion};
+use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
@@ -158,7 +159,21 @@ impl Rssm {
             .tasks
             .as_ref()
             .map(|ts| ts.iter().flat_map(|&k| std::iter::repeat_n(k, t)).collect());
-        let cond = self.condition(&c, task_of.as_deref())?;
+        // Ψ(sg h): the semantic head's regression below, and the prior's condition at the
+        // positions that `loss.semantic_prior` gives to it
+        let c_hat = self.semantic(&h.detach())?;
+        let c_prior = if cfg.loss.semantic_prior > 0.0 {
+            let rate = cfg.loss.semantic_prior;
+            let m: Vec<f32> = (0..n)
+                .map(|_| f32::from(u8::from(noise.rng().random::<f64>() < rate)))
+                .collect();
+            let m = Tensor::from_vec(m, (n, 1), &self.device)?;
+            let keep = m.affine(-1.0, 1.0)?;
+            (c.broadcast_mul(&keep)? + c_hat.detach().broadcast_mul(&m)?)?
+        } else {
+            c.clone()
+        };
+        let cond = self.condition(&c_prior, task_of.as_deref())?;
         let members = self.prior().members_at(&h, &cond)?; // [K, N, d]
         let q = post.dist.reshape_batch(&[n])?;
         let sig =
@@ -183,7 +198,7 @@ impl Rssm {
 
         let c_sg = c.detach();
         let consistency = (self.project(&z)? - &c_sg)?.sqr()?.sum(1)?;
-        let semantic = (self.semantic(&h.detach())? - &c_sg)?.sqr()?.sum(1)?;
+        let semantic = (c_hat - &c_sg)?.sqr()?.sum(1)?;
 
         let l = &cfg.loss;
         let per_pos = (((((&recon + (&reward * l.reward)?)?

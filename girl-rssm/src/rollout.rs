@@ -50,6 +50,25 @@ pub struct OpenLoop {
     pub members: DiagGaussian,
 }
 
+/// What conditions the prior in an open-loop roll.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RollGrounding {
+    /// The batch's real grounding `c_t` (eq:dfm).
+    #[default]
+    Real,
+    /// The semantic head's `ĉ_t = Ψ(h_t)`, as imagination conditions it: the roll then sees
+    /// nothing of the real episode after the prefix but its actions.
+    Semantic,
+}
+
+impl OpenLoop {
+    /// The features `[h, z]` of the open-loop steps, `[B, L, deter + stoch]`.
+    pub fn feat(&self) -> Result<Tensor> {
+        Ok(Tensor::cat(&[&self.h, &self.z], 2)?)
+    }
+}
+
 /// DFM(L) of a batch: the mean over ℓ = 1..L of the per-step drift.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Dfm {
@@ -192,6 +211,19 @@ impl Rssm {
         horizon: usize,
         noise: &mut Noise,
     ) -> Result<OpenLoop> {
+        self.open_loop_with(batch, prefix, horizon, RollGrounding::Real, noise)
+    }
+
+    /// [`Rssm::open_loop`] with the prior conditioned as `grounding` says: on the real `c_t`
+    /// (eq:dfm) or on `Ψ(h_t)` (as in imagination), to compare the two against the real episode.
+    pub fn open_loop_with(
+        &self,
+        batch: &SequenceBatch,
+        prefix: usize,
+        horizon: usize,
+        grounding: RollGrounding,
+        noise: &mut Noise,
+    ) -> Result<OpenLoop> {
         let (b, t) = self.check_batch(batch)?;
         if prefix == 0 || horizon == 0 || prefix + horizon > t {
             return Err(invalid(
@@ -218,7 +250,10 @@ impl Rssm {
                 .squeeze(1)?
                 .broadcast_mul(&k)?;
             let h = self.gru_step(&state.h.broadcast_mul(&k)?, &state.z.broadcast_mul(&k)?, &a)?;
-            let c = batch.grounding.narrow(1, i, 1)?.squeeze(1)?;
+            let c = match grounding {
+                RollGrounding::Real => batch.grounding.narrow(1, i, 1)?.squeeze(1)?,
+                RollGrounding::Semantic => self.semantic(&h)?,
+            };
             let members = prior.members_at(&h, &self.condition(&c, batch.tasks.as_deref())?)?;
             let z = self.sample_members(&members, noise)?;
             hs.push(h.clone());
@@ -246,8 +281,22 @@ impl Rssm {
         horizon: usize,
         noise: &mut Noise,
     ) -> Result<Dfm> {
+        self.dfm_with(batch, prefix, horizon, RollGrounding::Real, noise)
+    }
+
+    /// [`Rssm::dfm`] on the roll of [`Rssm::open_loop_with`]: with [`RollGrounding::Semantic`]
+    /// the drift of the rolls imagination makes (the prior on `Ψ(h)`), where eq:dfm's prior
+    /// reads the real `c_t`.
+    pub fn dfm_with(
+        &self,
+        batch: &SequenceBatch,
+        prefix: usize,
+        horizon: usize,
+        grounding: RollGrounding,
+        noise: &mut Noise,
+    ) -> Result<Dfm> {
         let model = self.detached()?;
-        let ol = model.open_loop(batch, prefix, horizon, noise)?;
+        let ol = model.open_loop_with(batch, prefix, horizon, grounding, noise)?;
         let q = ol.posterior.dist.narrow(1, prefix, horizon)?; // [B, L, d]
         let kl = girl_traits::drift(&q, &ol.members)?; // [B, L]
         let per_step: Vec<f64> = kl.mean(0)?.to_dtype(DType::F64)?.to_vec1::<f64>()?;

@@ -95,3 +95,50 @@ fn seeded_runs_are_reproducible_and_drive_a_trust_region() {
     };
     assert_eq!(run(), run());
 }
+
+/// `loss.semantic_prior = 1` conditions the loss's prior on `sg Ψ(h)` at every position: its
+/// drift no longer depends on the batch's grounding (at 0 it does), while the semantic head's
+/// regression still reads it. The open-loop roll on Ψ(h) likewise ignores the real `c_t`.
+#[test]
+fn the_semantic_prior_conditions_on_psi_not_on_the_real_grounding() {
+    let mut cfg = tiny(ObsConfig::state(3));
+    let batch = synthetic(&cfg, 3, 12, 4, Some(7));
+    let mut moved = batch.clone();
+    moved.grounding = batch.grounding.affine(3.0, 0.5).unwrap();
+    let terms = |cfg: &RssmConfig, b: &girl_rssm::SequenceBatch| {
+        let model = Rssm::new(cfg.clone(), &Device::Cpu, 1).unwrap();
+        let l = model
+            .loss(b, &DriftFollowing(1.0), 0, &mut Noise::new(0))
+            .unwrap();
+        let v = |t: &candle_core::Tensor| t.to_scalar::<f32>().unwrap();
+        (v(&l.drift), v(&l.semantic))
+    };
+    let (d0, s0) = terms(&cfg, &batch);
+    let (d0_moved, s0_moved) = terms(&cfg, &moved);
+    assert!(
+        (d0 - d0_moved).abs() > 1e-4,
+        "the real c_t conditions the prior"
+    );
+    assert!((s0 - s0_moved).abs() > 1e-4);
+    cfg.loss.semantic_prior = 1.0;
+    let (d1, s1) = terms(&cfg, &batch);
+    let (d1_moved, s1_moved) = terms(&cfg, &moved);
+    assert_eq!(d1, d1_moved, "Ψ(h) conditions the prior, not c_t");
+    assert_ne!(d1, d0);
+    assert_eq!(s1, s0, "the semantic regression is the same");
+    assert_eq!(s1_moved, s0_moved);
+    cfg.loss.semantic_prior = 1.5;
+    assert!(cfg.validate().is_err());
+
+    cfg.loss.semantic_prior = 0.0;
+    let model = Rssm::new(cfg.clone(), &Device::Cpu, 1).unwrap();
+    let roll = |b: &girl_rssm::SequenceBatch, g| {
+        let ol = model
+            .open_loop_with(b, 4, 6, g, &mut Noise::new(1))
+            .unwrap();
+        common::flat(&ol.h)
+    };
+    use girl_rssm::RollGrounding::{Real, Semantic};
+    assert_eq!(roll(&batch, Semantic), roll(&moved, Semantic));
+    assert_ne!(roll(&batch, Real), roll(&moved, Real));
+}

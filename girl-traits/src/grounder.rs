@@ -98,9 +98,8 @@ pub trait Grounder {
             .map(|(i, v)| (format!("{prefix}{i}"), v))
             .collect()
     }
-    /// The features a replay can cache for this grounder, while it has any (`None`, the
-    /// default: nothing to cache, or nothing any more — a distilling grounder after it retired
-    /// its teacher).
+    /// The features a replay can cache for this grounder (`None`, the default: nothing to
+    /// cache).
     fn cache(&self) -> Option<&dyn FeatureCache> {
         None
     }
@@ -118,11 +117,22 @@ pub trait Grounder {
 /// The frozen part of a grounder (DINOv2's backbone Φ) whose features `[N, d_f]` a replay
 /// computes once per observation and hands back in [`ObsBatch::features`], so that an update
 /// never runs the backbone.
+///
+/// The features of an observation must not depend on the batch it is computed in (a replay
+/// computes them row by row as steps arrive and in chunks when it refreshes), and `d_f` must
+/// stay the same for the grounder's life (it is the replay's column width).
 pub trait FeatureCache {
     /// The feature length `d_f` (DINOv2's CLS width).
     fn feature_dim(&self) -> usize;
     /// The features of a batch, detached.
     fn features(&self, obs: &ObsBatch) -> Result<Tensor>;
+    /// Which function [`FeatureCache::features`] computes now (0, the default, for one that
+    /// never changes). A grounder whose cached function changes bumps it (a distilling grounder
+    /// that retired its teacher caches its frozen student's outputs from then on), and every
+    /// row a replay stored under another generation is computed again.
+    fn generation(&self) -> u64 {
+        0
+    }
 }
 
 /// How a grounder trains itself besides through the world model: a loss of its own, a

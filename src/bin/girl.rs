@@ -125,7 +125,7 @@ fn main() -> Result<()> {
             let dir = a.run_dir.unwrap_or_else(|| {
                 PathBuf::from(format!(
                     "runs/{}-{}-{}",
-                    a.env.replace(['/', ':'], "_"),
+                    girl::grid::task_dir(&a.env),
                     a.preset.name(),
                     a.seed
                 ))

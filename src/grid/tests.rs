@@ -49,3 +49,41 @@ fn bridge_tasks_map_to_the_papers_table_and_native_ones_do_not() {
         );
     }
 }
+
+#[test]
+fn a_task_without_a_reference_waits_for_its_first_finished_run() {
+    let spec = GridSpec {
+        methods: vec![Preset::Dreamer],
+        tasks: vec!["debug/line".into(), "native/reacher".into()],
+        seeds: vec![0],
+        size: Size::Small,
+        steps: 1,
+        prefill: None,
+        env_options: EnvOptions::default(),
+        dinov2: None,
+        eval_episodes: 1,
+        dfm_horizons: vec![1],
+        dfm_episodes: 1,
+        overrides: vec![],
+    };
+    // nothing finished: the native task has its reward's reference, debug/line none yet
+    let norm = normalisation(&spec, &[], 2).unwrap();
+    assert!(norm.get("native/reacher").is_ok());
+    assert!(norm.get("debug/line").is_err());
+    let random = random_return("debug/line", &spec.env_options, 2, 99).unwrap();
+    let mut run = CellResult {
+        method: Preset::Dreamer.name().into(),
+        task: "debug/line".into(),
+        seed: 0,
+        env_steps: 1,
+        wall_s: 0.0,
+        final_return: random + 5.0,
+        success_rate: None,
+        dfm: BTreeMap::new(),
+    };
+    let norm = normalisation(&spec, std::slice::from_ref(&run), 2).unwrap();
+    assert_eq!(norm.normalise("debug/line", random + 5.0).unwrap(), 1.0);
+    // finished, but never above the random policy: no scale to normalise by
+    run.final_return = random - 1.0;
+    assert!(normalisation(&spec, &[run], 2).is_err());
+}

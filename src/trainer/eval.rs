@@ -4,6 +4,7 @@
 
 use std::collections::BTreeMap;
 
+use girl_rssm::RollGrounding;
 use girl_traits::{ensure_finite, Episode, Error as TraitsError, Evaluator, Metrics};
 
 use super::rundir::store;
@@ -64,7 +65,8 @@ impl Evaluator for EvalReport {
 
 impl Trainer {
     /// Runs `episodes` evaluation episodes per task with the policy's mode, and DFM on the
-    /// first episode of each task (held out: never in the replay).
+    /// first episode of each task (held out: never in the replay): `dfm` as eq:dfm defines it
+    /// (the prior on the real `c_t`) and `dfm_imagined` (on `Ψ(h)`, as imagination rolls it).
     pub fn evaluate(&mut self, episodes: usize) -> Result<Metrics> {
         let saved = self.agent.noise_states();
         let m = self.evaluate_inner(episodes);
@@ -74,15 +76,21 @@ impl Trainer {
 
     fn evaluate_inner(&mut self, episodes: usize) -> Result<Metrics> {
         let tasks = self.envs.len();
-        let (mut played, mut dfm_sum, mut dfm_n) = (Vec::new(), 0.0, 0.0);
+        let mut played = Vec::new();
+        // eq:dfm's (the prior on the real c_t) and imagination's (on Ψ(h)): (sum, count)
+        let (mut dfm, mut imagined) = ((0.0, 0.0), (0.0, 0.0));
         for task in 0..tasks {
             for ep in 0..episodes {
                 let (held, outcome) = self.held_out_episode(task, task * episodes + ep)?;
                 played.push(outcome.episode(task));
                 if ep == 0 {
-                    if let Some(d) = self.agent.replay_dfm(&held, task, self.cfg.dfm_horizon)? {
-                        dfm_sum += d.dfm;
-                        dfm_n += 1.0;
+                    let both = [RollGrounding::Real, RollGrounding::Semantic];
+                    let h = self.cfg.dfm_horizon;
+                    if let Some(d) = self.agent.replay_dfm_with(&held, task, h, &both)? {
+                        for (acc, d) in [&mut dfm, &mut imagined].into_iter().zip(&d) {
+                            acc.0 += d.dfm;
+                            acc.1 += 1.0;
+                        }
                     }
                 }
             }
@@ -91,8 +99,10 @@ impl Trainer {
             episodes_per_task: episodes,
         };
         let mut m = report.evaluate(&played)?;
-        if dfm_n > 0.0 {
-            m.insert("dfm".into(), dfm_sum / dfm_n);
+        for (key, (sum, n)) in [("dfm", dfm), ("dfm_imagined", imagined)] {
+            if n > 0.0 {
+                m.insert(key.into(), sum / n);
+            }
         }
         Ok(m)
     }
@@ -123,6 +133,41 @@ impl Trainer {
             },
         )?;
         Ok((held, outcome))
+    }
+
+    /// Open-loop predictions ([`crate::agent::OpenLoopPrediction`]) on held-out evaluation
+    /// episode `episode` of `task`, once per conditioning in `groundings` (the same episode for
+    /// each), with the episode's return. Training state is untouched.
+    pub fn open_loop(
+        &mut self,
+        task: usize,
+        episode: usize,
+        horizon: usize,
+        groundings: &[girl_rssm::RollGrounding],
+    ) -> Result<(Vec<crate::agent::OpenLoopPrediction>, f64)> {
+        if task >= self.envs.len() || horizon == 0 {
+            return Err(TraitsError::invalid(
+                "open_loop",
+                format!("task {task} of {}, horizon {horizon}: need a task of the run and a horizon ≥ 1", self.envs.len()),
+            )
+            .into());
+        }
+        let saved = self.agent.noise_states();
+        let out = (|| {
+            let (held, outcome) = self.held_out_episode(task, episode)?;
+            let preds = self
+                .agent
+                .replay_open_loop(&held, task, horizon, groundings)?
+                .ok_or_else(|| {
+                    TraitsError::invalid(
+                        "open_loop",
+                        format!("the episode has {} steps, fewer than 7", held.len()),
+                    )
+                })?;
+            Ok((preds, outcome.ret))
+        })();
+        self.agent.restore_noise(&saved);
+        out
     }
 
     /// DFM on `episodes` held-out episodes per task, at every horizon in `horizons` (each
