@@ -10,6 +10,13 @@
 #   bash scripts/learning-curves.sh            # start or resume (JOBS=2 processes, nice 10)
 #   bash scripts/learning-curves.sh --report   # curves/ and the tables, now
 #   bash scripts/learning-curves.sh --stop     # SIGTERM: each run checkpoints at its episode end
+#   bash scripts/learning-curves.sh --save     # the report, then the finished runs' small files
+#                                              # and curves/ into SNAPSHOT, to commit
+#
+# Checkpoints live only in OUT (they are large); a finished run is its small files
+# (result.json, metrics.jsonl, config.json; a peer's curve.json), which `--save` copies to
+# SNAPSHOT (docs/results/learning-curves). Starting the suite first restores every finished run
+# of SNAPSHOT that OUT lacks, so on a fresh clone only the unfinished runs are run again.
 #
 # Needs the venv with SAC: bash scripts/setup-python.sh --with-sac. SEEDS (3), STEPS (100000),
 # OUT (runs/learning_curves) and ARGS (more flags for the example) shape the suite; the same
@@ -22,6 +29,7 @@ STEPS=${STEPS:-100000}
 JOBS=${JOBS:-2}
 export VIRTUAL_ENV=${VIRTUAL_ENV:-$PWD/.venv} MUJOCO_GL=${MUJOCO_GL:-egl}
 export PYO3_PYTHON=${PYO3_PYTHON:-$VIRTUAL_ENV/bin/python}
+SNAPSHOT=${SNAPSHOT:-docs/results/learning-curves}
 logs="$OUT/logs"
 # the binary is copied out of target/, so a rebuild does not replace it under running processes
 exe="$OUT/bin/learning_curves"
@@ -32,14 +40,30 @@ case "${1:-}" in
     pkill -TERM -f "$exe" && echo "asked the suite's processes to stop" || echo "none running"
     exit 0
     ;;
---report)
+--report | --save)
     [ -x "$exe" ] || { echo "no $exe: start the suite first" >&2; exit 1; }
     "$exe" "${args[@]}" --report-only
+    [ "$1" = --save ] || exit 0
+    # each finished run's small files, then the curves (replaced as a whole)
+    n=0
+    while IFS= read -r res; do
+        run=$(dirname "$res")
+        dst="$SNAPSHOT/${run#"$OUT"/}"
+        mkdir -p "$dst"
+        for f in result.json metrics.jsonl config.json curve.json; do
+            [ -f "$run/$f" ] && cp "$run/$f" "$dst/$f"
+        done
+        n=$((n + 1))
+    done < <(find "$OUT/runs" "$OUT/peers" -name result.json 2>/dev/null | sort)
+    cp "$OUT/grid.json" "$SNAPSHOT/grid.json"
+    rm -rf "$SNAPSHOT/curves"
+    cp -r "$OUT/curves" "$SNAPSHOT/curves"
+    echo "saved $n finished runs and curves/ to $SNAPSHOT"
     exit 0
     ;;
 "") ;;
 *)
-    echo "usage: learning-curves.sh [--report | --stop]" >&2
+    echo "usage: learning-curves.sh [--report | --save | --stop]" >&2
     exit 2
     ;;
 esac
@@ -52,6 +76,21 @@ fi
     echo "no stable-baselines3 in $VIRTUAL_ENV: bash scripts/setup-python.sh --with-sac" >&2
     exit 1
 }
+# finished runs of the snapshot that OUT lacks (a fresh clone): a partial run of the same cell
+# in OUT gives way to the finished one
+if [ -d "$SNAPSHOT" ]; then
+    mkdir -p "$OUT"
+    [ -f "$OUT/grid.json" ] || cp "$SNAPSHOT/grid.json" "$OUT/grid.json"
+    while IFS= read -r res; do
+        run=$(dirname "$res")
+        dst="$OUT/${run#"$SNAPSHOT"/}"
+        [ -f "$dst/result.json" ] && continue
+        rm -rf "$dst"
+        mkdir -p "$dst"
+        cp "$run"/* "$dst/"
+        echo "restored ${run#"$SNAPSHOT"/}"
+    done < <(find "$SNAPSHOT/runs" "$SNAPSHOT/peers" -name result.json 2>/dev/null | sort)
+fi
 cargo build --release --features gymnasium --example learning_curves
 mkdir -p "$logs" "$(dirname "$exe")"
 cp target/release/examples/learning_curves "$exe"

@@ -491,7 +491,14 @@ impl Trainer {
                         // rows cached under another generation of the grounder's features
                         // (a distilling grounder that just retired its teacher; a replay
                         // loaded after it) are computed again before they are read
-                        agent.sync_replay_features(replays)?;
+                        let t1 = Instant::now();
+                        let rows = agent.sync_replay_features(replays)?;
+                        if rows > 0 {
+                            let mut m = Metrics::new();
+                            m.insert("rows".into(), rows as f64);
+                            m.insert("refresh_s".into(), t1.elapsed().as_secs_f64());
+                            log(state, "features", m)?;
+                        }
                         let batch = sample(replays, cfg, agent.history_rows(), sample_noise)?;
                         let m = agent.update(&batch, state.env_step)?;
                         state.updates += 1;

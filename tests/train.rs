@@ -645,6 +645,20 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
     // oldest ones were computed again at retirement), and an update reads them from there
     let replay = t.replay(0).unwrap();
     assert_eq!(replay.feature_generation(), 1);
+    // the refresh at retirement is logged once: every row stored by then
+    let refreshes: Vec<serde_json::Value> = std::fs::read_to_string(t.metrics_path())
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|l| l["kind"] == "features")
+        .collect();
+    assert_eq!(refreshes.len(), 1, "{refreshes:?}");
+    let rows = refreshes[0]["metrics"]["rows"].as_f64().unwrap();
+    assert!(
+        rows > 0.0 && rows <= replay.len() as f64,
+        "{rows} rows refreshed of {}",
+        replay.len()
+    );
     let layout = *t.agent().layout();
     let dev = candle_core::Device::Cpu;
     let g = t.agent().grounder();

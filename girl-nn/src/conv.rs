@@ -253,7 +253,7 @@ fn to_storage(t: &Tensor) -> candle_core::Result<(CpuStorage, Shape)> {
 fn weight_grad(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
     let k = a.dim(0)?;
     let (m, n) = (a.dim(1)?, b.dim(1)?);
-    if candle_core::utils::get_num_threads() < 2 || k < 4096 || m * n > 256 * 256 {
+    if crate::cpu::num_threads() < 2 || k < 4096 || m * n > 256 * 256 {
         return a.t()?.matmul(b);
     }
     let h = k / 2;

@@ -64,6 +64,15 @@ pub fn gelu_slope(x: f32) -> f32 {
     0.5 * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2)) + x * INV_SQRT_2PI * exp(-0.5 * x * x)
 }
 
+/// The thread count candle gives its matrix products ([`candle_core::utils::get_num_threads`]),
+/// read once: candle computes it again on every call, on Linux by reading and parsing
+/// `/proc/cpuinfo` unless `RAYON_NUM_THREADS` is set, which cost the small model a few per cent
+/// of its update in the many small products the fused ops split by it.
+pub fn num_threads() -> usize {
+    static N: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *N.get_or_init(candle_core::utils::get_num_threads)
+}
+
 /// Rows of `row_len` values per parallel task, so that a task covers about `elements` values
 /// (at least one row): the block size of the fused ops' row-wise passes.
 pub fn rows_per_task(row_len: usize, elements: usize) -> usize {

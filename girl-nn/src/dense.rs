@@ -173,8 +173,7 @@ impl Dense {
         // model) gets no dW.
         let mut dx = x.track_op().then(|| vec![0.0f32; n * k]);
         let mut dw = w.track_op().then(|| vec![0.0f32; k * m]);
-        let side_by_side =
-            dx.is_some() && dw.is_some() && candle_core::utils::get_num_threads() > 1;
+        let side_by_side = dx.is_some() && dw.is_some() && crate::cpu::num_threads() > 1;
         let threads = if side_by_side {
             Threads::Caller
         } else {

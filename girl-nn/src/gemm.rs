@@ -320,7 +320,7 @@ fn halves(
     scale: f32,
 ) -> candle_core::Result<()> {
     let n = rhs.cols;
-    let threads = candle_core::utils::get_num_threads();
+    let threads = crate::cpu::num_threads();
     if threads < 2 || n < 64 || dst_rs != n || !dst_fits(lhs.rows, n, n, dst.len()) {
         return product(dst, dst_rs, lhs, rhs, accumulate, scale, true);
     }

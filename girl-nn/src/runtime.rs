@@ -76,7 +76,10 @@ pub struct CpuSettings {
 }
 
 /// Applies [`crate::alloc::retain_freed_memory`] and, unless `CANDLE_NUM_THREADS` is set
-/// already, sets it to 1 so that candle's elementwise ops run on the calling thread. Call it
+/// already, sets it to 1 so that candle's elementwise ops run on the calling thread; unless
+/// `RAYON_NUM_THREADS` is set, sets it to the physical cores, the count candle's matrix
+/// products use (so that candle stops reading `/proc/cpuinfo` for it at every product, and
+/// rayon's pool, which the fused ops split their work over, has one thread per core). Call it
 /// first thing in `main`, before any thread starts and before the first tensor op (candle reads
 /// the variable once). Fails, before anything else is set, when `GIRL_CPU_KERNEL` names a
 /// variant that is unknown or that this CPU cannot run.
@@ -86,6 +89,12 @@ pub fn configure() -> girl_traits::Result<CpuSettings> {
     let single = std::env::var_os("CANDLE_NUM_THREADS").is_none();
     if single {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+    // candle works out its matrix products' thread count on every product, by reading
+    // /proc/cpuinfo unless RAYON_NUM_THREADS is set: set it to that count (the physical
+    // cores), which rayon's pool then takes too
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", crate::cpu::num_threads().to_string());
     }
     Ok(CpuSettings {
         retain_freed_memory: retain,

@@ -291,7 +291,7 @@ pub(super) fn packed_product(
     }
     let xs = &x.data[..m * k];
     let count = n.div_ceil(PANEL);
-    if serial || dst_rs != n || count < 2 || candle_core::utils::get_num_threads() < 2 {
+    if serial || dst_rs != n || count < 2 || crate::cpu::num_threads() < 2 {
         run_packed(v4, dst, dst_rs, xs, w, 0..count, 0, accumulate);
         return Ok(());
     }
