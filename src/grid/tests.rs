@@ -1,5 +1,23 @@
 use super::*;
 
+/// A one-method, one-seed grid of one-step runs on `tasks`.
+fn one_seed(method: Preset, tasks: Vec<String>) -> GridSpec {
+    GridSpec {
+        methods: vec![method],
+        tasks,
+        seeds: vec![0],
+        size: Size::Small,
+        steps: 1,
+        prefill: None,
+        env_options: EnvOptions::default(),
+        dinov2: None,
+        eval_episodes: 1,
+        dfm_horizons: vec![1],
+        dfm_episodes: 1,
+        overrides: vec![],
+    }
+}
+
 #[test]
 fn bridge_tasks_map_to_the_papers_table_and_native_ones_do_not() {
     assert_eq!(
@@ -26,20 +44,10 @@ fn bridge_tasks_map_to_the_papers_table_and_native_ones_do_not() {
             "{id} ({n}) is not in the paper's table"
         );
     }
-    let spec = GridSpec {
-        methods: vec![Preset::Girl],
-        tasks: girl_envs::MT10_IDS.iter().map(|s| s.to_string()).collect(),
-        seeds: vec![0],
-        size: Size::Small,
-        steps: 1,
-        prefill: None,
-        env_options: EnvOptions::default(),
-        dinov2: None,
-        eval_episodes: 1,
-        dfm_horizons: vec![1],
-        dfm_episodes: 1,
-        overrides: vec![],
-    };
+    let spec = one_seed(
+        Preset::Girl,
+        girl_envs::MT10_IDS.iter().map(|s| s.to_string()).collect(),
+    );
     let norm = normalisation(&spec, &[], 1).unwrap();
     for id in girl_envs::MT10_IDS {
         assert_eq!(
@@ -52,20 +60,10 @@ fn bridge_tasks_map_to_the_papers_table_and_native_ones_do_not() {
 
 #[test]
 fn a_task_without_a_reference_waits_for_its_first_finished_run() {
-    let spec = GridSpec {
-        methods: vec![Preset::Dreamer],
-        tasks: vec!["debug/line".into(), "native/reacher".into()],
-        seeds: vec![0],
-        size: Size::Small,
-        steps: 1,
-        prefill: None,
-        env_options: EnvOptions::default(),
-        dinov2: None,
-        eval_episodes: 1,
-        dfm_horizons: vec![1],
-        dfm_episodes: 1,
-        overrides: vec![],
-    };
+    let spec = one_seed(
+        Preset::Dreamer,
+        vec!["debug/line".into(), "native/reacher".into()],
+    );
     // nothing finished: the native task has its reward's reference, debug/line none yet
     let norm = normalisation(&spec, &[], 2).unwrap();
     assert!(norm.get("native/reacher").is_ok());
