@@ -10,13 +10,19 @@
 #   bash scripts/learning-curves.sh            # start or resume (JOBS=2 processes, nice 10)
 #   bash scripts/learning-curves.sh --report   # curves/ and the tables, now
 #   bash scripts/learning-curves.sh --stop     # SIGTERM: each run checkpoints at its episode end
-#   bash scripts/learning-curves.sh --save     # the report, then the finished runs' small files
-#                                              # and curves/ into SNAPSHOT, to commit
+#   bash scripts/learning-curves.sh --save     # the report, then the finished runs' small files,
+#                                              # the unfinished ones packed, and curves/ into
+#                                              # SNAPSHOT, to commit (after --stop: a run that
+#                                              # checkpoints while it is packed fails the save)
 #
-# Checkpoints live only in OUT (they are large); a finished run is its small files
-# (result.json, metrics.jsonl, config.json; a peer's curve.json), which `--save` copies to
-# SNAPSHOT (docs/results/learning-curves). Starting the suite first restores every finished run
-# of SNAPSHOT that OUT lacks, so on a fresh clone only the unfinished runs are run again.
+# A finished run is its small files (result.json, metrics.jsonl, config.json; a peer's
+# curve.json), which `--save` copies to SNAPSHOT (docs/results/learning-curves). An unfinished
+# GIRL or Dreamer run is saved whole, so that the next session resumes it instead of starting
+# over: `--save` packs its latest checkpoint, replay and logs into
+# SNAPSHOT/resume/<method>/<task>/seed-N.tar.gz (a few MB at the small size). Starting the suite
+# first restores every finished run of SNAPSHOT that OUT lacks, then every packed run whose
+# checkpoint is newer than OUT's. A SAC run is not packed (its replay file is the full 10⁶-row
+# buffer, 170 MB): an unfinished one starts over.
 #
 # Needs the venv with SAC: bash scripts/setup-python.sh --with-sac. SEEDS (3), STEPS (100000),
 # OUT (runs/learning_curves) and ARGS (more flags for the example) shape the suite; the same
@@ -56,9 +62,26 @@ case "${1:-}" in
         n=$((n + 1))
     done < <(find "$OUT/runs" "$OUT/peers" -name result.json 2>/dev/null | sort)
     cp "$OUT/grid.json" "$SNAPSHOT/grid.json"
+    # each unfinished run with a checkpoint, packed whole: its latest checkpoint, the replay,
+    # config and metrics (the LOCK of a running process and older checkpoints stay behind)
+    rm -rf "$SNAPSHOT/resume"
+    p=0
+    while IFS= read -r latest; do
+        run=$(dirname "$(dirname "$latest")")
+        [ -f "$run/result.json" ] && continue
+        ckpt=$(cat "$latest")
+        dst="$SNAPSHOT/resume/${run#"$OUT"/runs/}.tar.gz"
+        mkdir -p "$(dirname "$dst")"
+        files=(config.json metrics.jsonl checkpoints/LATEST "checkpoints/$ckpt")
+        [ -d "$run/replay" ] && files+=(replay)
+        tar -czf "$dst.tmp" -C "$run" "${files[@]}"
+        mv "$dst.tmp" "$dst"
+        echo "packed ${run#"$OUT"/} at $ckpt ($(du -h "$dst" | cut -f1))"
+        p=$((p + 1))
+    done < <(find "$OUT/runs" -path '*/checkpoints/LATEST' 2>/dev/null | sort)
     rm -rf "$SNAPSHOT/curves"
     cp -r "$OUT/curves" "$SNAPSHOT/curves"
-    echo "saved $n finished runs and curves/ to $SNAPSHOT"
+    echo "saved $n finished runs, $p unfinished ones and curves/ to $SNAPSHOT"
     exit 0
     ;;
 "") ;;
@@ -90,6 +113,20 @@ if [ -d "$SNAPSHOT" ]; then
         cp "$run"/* "$dst/"
         echo "restored ${run#"$SNAPSHOT"/}"
     done < <(find "$SNAPSHOT/runs" "$SNAPSHOT/peers" -name result.json 2>/dev/null | sort)
+    # unfinished runs packed by `--save`, where OUT has no newer checkpoint of them
+    while IFS= read -r pack; do
+        rel=${pack#"$SNAPSHOT"/resume/}
+        dst="$OUT/runs/${rel%.tar.gz}"
+        [ -f "$dst/result.json" ] && continue
+        theirs=$(tar -xzOf "$pack" checkpoints/LATEST)
+        ours=$(cat "$dst/checkpoints/LATEST" 2>/dev/null || true)
+        # names are ckpt-<zero-padded step>: string order is step order
+        [ -n "$ours" ] && [[ ! "$ours" < "$theirs" ]] && continue
+        rm -rf "$dst"
+        mkdir -p "$dst"
+        tar -xzf "$pack" -C "$dst"
+        echo "restored ${rel%.tar.gz} at $theirs"
+    done < <(find "$SNAPSHOT/resume" -name '*.tar.gz' 2>/dev/null | sort)
 fi
 cargo build --release --features gymnasium --example learning_curves
 mkdir -p "$logs" "$(dirname "$exe")"

@@ -2,7 +2,9 @@
 //! (B·T = 2 500 windows of 16 states, 4 layers, d_model 64): the masked encoder pass that gives
 //! c_t and the loss, then its backward pass, in ms, median of `GIRL_BENCH_REPS` (5).
 //!
-//! Environment: `GIRL_BENCH_WINDOWS` (2500), `GIRL_BENCH_STATE_DIM` (17, cheetah-run's).
+//! Environment: `GIRL_BENCH_WINDOWS` (2500; 512 at the small size), `GIRL_BENCH_STATE_DIM` (17,
+//! cheetah-run's), `GIRL_BENCH_SIZE` (`paper`, or `small`: `MsaeConfig::small`, 2 layers,
+//! d_model 32, at the small preset's B·T = 16 × 32).
 
 use std::time::Instant;
 
@@ -24,9 +26,15 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn main() -> anyhow::Result<()> {
     let cpu = girl_nn::runtime::configure()?;
-    let n = env_usize("GIRL_BENCH_WINDOWS", 2500);
+    let small = std::env::var("GIRL_BENCH_SIZE").is_ok_and(|s| s == "small");
+    let n = env_usize("GIRL_BENCH_WINDOWS", if small { 512 } else { 2500 });
     let reps = env_usize("GIRL_BENCH_REPS", 5).max(1);
-    let cfg = MsaeConfig::paper(env_usize("GIRL_BENCH_STATE_DIM", 17));
+    let state_dim = env_usize("GIRL_BENCH_STATE_DIM", 17);
+    let cfg = if small {
+        MsaeConfig::small(state_dim)
+    } else {
+        MsaeConfig::paper(state_dim)
+    };
     let dev = Device::Cpu;
     let msae = MsaeGrounder::new(cfg.clone(), &dev)?;
     let mut noise = Noise::new(0);

@@ -168,6 +168,26 @@ struct Block {
     ff2: Linear,
 }
 
+impl Block {
+    /// The layer's parameters for the fused encoder layer.
+    fn params(&self) -> Result<girl_nn::encoder::EncoderParams<'_>> {
+        fn lin(l: &Linear) -> Result<(&Tensor, &Tensor)> {
+            let b = l.b.as_ref().ok_or_else(|| {
+                GroundingError::invalid("MSAE layer", "a linear layer without its bias")
+            })?;
+            Ok((&l.w, b))
+        }
+        Ok(girl_nn::encoder::EncoderParams {
+            ln1: (self.ln1.weight.as_tensor(), self.ln1.bias.as_tensor()),
+            qkv: lin(&self.qkv)?,
+            out: lin(&self.out)?,
+            ln2: (self.ln2.weight.as_tensor(), self.ln2.bias.as_tensor()),
+            ff1: lin(&self.ff1)?,
+            ff2: lin(&self.ff2)?,
+        })
+    }
+}
+
 /// Sinusoidal positions `[W, d]` (Vaswani et al.: sin on even, cos on odd features).
 pub fn sinusoidal_positions(w: usize, d: usize, device: &Device) -> Result<Tensor> {
     let mut p = vec![0f32; w * d];
@@ -336,6 +356,16 @@ impl MsaeGrounder {
         &self.cfg
     }
 
+    /// One encoder layer's sizes (LayerNorm epsilon 10⁻⁵, as PyTorch's).
+    fn layer_dims(&self) -> girl_nn::encoder::EncoderDims {
+        girl_nn::encoder::EncoderDims {
+            d: self.cfg.d_model,
+            ff: self.cfg.ff,
+            heads: self.cfg.heads,
+            eps: 1e-5,
+        }
+    }
+
     fn check(&self, window: &Tensor, valid: Option<&Tensor>) -> Result<Tensor> {
         let (w, ds) = (self.cfg.window, self.cfg.state_dim);
         let dims = window.dims();
@@ -389,7 +419,13 @@ impl MsaeGrounder {
         x = x.broadcast_add(&self.pos.unsqueeze(0)?)?;
         // Additive key-padding bias [N, W]: 0 for real states, −1e9 for padding.
         let bias = ((valid - 1.0)? * 1e9)?;
+        let fused = girl_nn::runtime::fused_on(x.device()) && x.dtype() == DType::F32;
         for b in &self.blocks {
+            if fused {
+                // the whole layer as one op (girl_nn::encoder): the same arithmetic
+                x = girl_nn::encoder::encoder_layer(&x, &b.params()?, &bias, self.layer_dims())?;
+                continue;
+            }
             let h = b.ln1.forward(&x)?;
             // softmax(q kᵀ/√dh + bias) v per head, one fused op on the CPU
             let a = girl_nn::attention::attention(&b.qkv.fwd(&h)?, &bias, heads)?;

@@ -33,6 +33,7 @@ pub mod attention;
 pub mod conv;
 pub mod cpu;
 pub mod dense;
+pub mod encoder;
 pub mod gelu;
 pub mod gemm;
 pub mod layers;

@@ -14,8 +14,8 @@ use crate::cpu::{data, rows_per_task, slice};
 const TASK: usize = 16 * 1024;
 
 /// Mean and `1 / √(var + eps)` of a row (the biased variance, as PyTorch).
-#[inline]
-fn moments(row: &[f32], eps: f32) -> (f32, f32) {
+#[inline(always)]
+pub(crate) fn moments(row: &[f32], eps: f32) -> (f32, f32) {
     let n = row.len() as f32;
     let mean = row.iter().sum::<f32>() / n;
     let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
