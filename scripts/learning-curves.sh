@@ -10,6 +10,7 @@
 #   bash scripts/learning-curves.sh            # start or resume (JOBS=2 processes, nice 10)
 #   bash scripts/learning-curves.sh --report   # curves/ and the tables, now
 #   bash scripts/learning-curves.sh --stop     # SIGTERM: each run checkpoints at its episode end
+#   bash scripts/learning-curves.sh --restore  # only the restore of SNAPSHOT into OUT (below)
 #   bash scripts/learning-curves.sh --save     # the report, then the finished runs' small files,
 #                                              # the unfinished ones packed, and curves/ into
 #                                              # SNAPSHOT, to commit (after --stop: a run that
@@ -41,9 +42,45 @@ logs="$OUT/logs"
 exe="$OUT/bin/learning_curves"
 args=(--seeds "$SEEDS" --steps "$STEPS" --peers sac --out "$OUT" ${ARGS:-})
 
+# Restores into OUT what SNAPSHOT holds and OUT lacks (a fresh clone, a new machine):
+restore() {
+    if [ -d "$SNAPSHOT" ]; then
+        mkdir -p "$OUT"
+        [ -f "$OUT/grid.json" ] || cp "$SNAPSHOT/grid.json" "$OUT/grid.json"
+        # finished runs: a partial run of the same cell in OUT gives way to the finished one
+        while IFS= read -r res; do
+            run=$(dirname "$res")
+            dst="$OUT/${run#"$SNAPSHOT"/}"
+            [ -f "$dst/result.json" ] && continue
+            rm -rf "$dst"
+            mkdir -p "$dst"
+            cp "$run"/* "$dst/"
+            echo "restored ${run#"$SNAPSHOT"/}"
+        done < <(find "$SNAPSHOT/runs" "$SNAPSHOT/peers" -name result.json 2>/dev/null | sort)
+        # unfinished runs packed by `--save`, where OUT has no newer checkpoint of them
+        while IFS= read -r pack; do
+            rel=${pack#"$SNAPSHOT"/resume/}
+            dst="$OUT/runs/${rel%.tar.gz}"
+            [ -f "$dst/result.json" ] && continue
+            theirs=$(tar -xzOf "$pack" checkpoints/LATEST)
+            ours=$(cat "$dst/checkpoints/LATEST" 2>/dev/null || true)
+            # names are ckpt-<zero-padded step>: string order is step order
+            [ -n "$ours" ] && [[ ! "$ours" < "$theirs" ]] && continue
+            rm -rf "$dst"
+            mkdir -p "$dst"
+            tar -xzf "$pack" -C "$dst"
+            echo "restored ${rel%.tar.gz} at $theirs"
+        done < <(find "$SNAPSHOT/resume" -name '*.tar.gz' 2>/dev/null | sort)
+    fi
+}
+
 case "${1:-}" in
 --stop)
     pkill -TERM -f "$exe" && echo "asked the suite's processes to stop" || echo "none running"
+    exit 0
+    ;;
+--restore)
+    restore
     exit 0
     ;;
 --report | --save)
@@ -86,7 +123,7 @@ case "${1:-}" in
     ;;
 "") ;;
 *)
-    echo "usage: learning-curves.sh [--report | --save | --stop]" >&2
+    echo "usage: learning-curves.sh [--report | --save | --stop | --restore]" >&2
     exit 2
     ;;
 esac
@@ -99,35 +136,7 @@ fi
     echo "no stable-baselines3 in $VIRTUAL_ENV: bash scripts/setup-python.sh --with-sac" >&2
     exit 1
 }
-# finished runs of the snapshot that OUT lacks (a fresh clone): a partial run of the same cell
-# in OUT gives way to the finished one
-if [ -d "$SNAPSHOT" ]; then
-    mkdir -p "$OUT"
-    [ -f "$OUT/grid.json" ] || cp "$SNAPSHOT/grid.json" "$OUT/grid.json"
-    while IFS= read -r res; do
-        run=$(dirname "$res")
-        dst="$OUT/${run#"$SNAPSHOT"/}"
-        [ -f "$dst/result.json" ] && continue
-        rm -rf "$dst"
-        mkdir -p "$dst"
-        cp "$run"/* "$dst/"
-        echo "restored ${run#"$SNAPSHOT"/}"
-    done < <(find "$SNAPSHOT/runs" "$SNAPSHOT/peers" -name result.json 2>/dev/null | sort)
-    # unfinished runs packed by `--save`, where OUT has no newer checkpoint of them
-    while IFS= read -r pack; do
-        rel=${pack#"$SNAPSHOT"/resume/}
-        dst="$OUT/runs/${rel%.tar.gz}"
-        [ -f "$dst/result.json" ] && continue
-        theirs=$(tar -xzOf "$pack" checkpoints/LATEST)
-        ours=$(cat "$dst/checkpoints/LATEST" 2>/dev/null || true)
-        # names are ckpt-<zero-padded step>: string order is step order
-        [ -n "$ours" ] && [[ ! "$ours" < "$theirs" ]] && continue
-        rm -rf "$dst"
-        mkdir -p "$dst"
-        tar -xzf "$pack" -C "$dst"
-        echo "restored ${rel%.tar.gz} at $theirs"
-    done < <(find "$SNAPSHOT/resume" -name '*.tar.gz' 2>/dev/null | sort)
-fi
+restore
 cargo build --release --features gymnasium --example learning_curves
 mkdir -p "$logs" "$(dirname "$exe")"
 cp target/release/examples/learning_curves "$exe"
