@@ -129,26 +129,32 @@ impl EncoderDims {
         }
     }
 
+    /// The parameters' shapes in packing order (`ln1` weight and bias, `W_qkv`, `b_qkv`, `W_o`,
+    /// `b_o`, `ln2` weight and bias, `W₁`, `b₁`, `W₂`, `b₂`).
+    pub fn shapes(&self) -> [Vec<usize>; 12] {
+        let (d, f) = (self.d, self.ff);
+        [
+            vec![d],
+            vec![d],
+            vec![d, 3 * d],
+            vec![3 * d],
+            vec![d, d],
+            vec![d],
+            vec![d],
+            vec![d],
+            vec![d, f],
+            vec![f],
+            vec![f, d],
+            vec![d],
+        ]
+    }
+
     /// The parameters packed into one `[total]` tensor (with a graph to each).
     pub fn pack(&self, p: &EncoderParams<'_>) -> candle_core::Result<Tensor> {
-        let (d, f) = (self.d, self.ff);
-        let want: [&[usize]; 12] = [
-            &[d],
-            &[d],
-            &[d, 3 * d],
-            &[3 * d],
-            &[d, d],
-            &[d],
-            &[d],
-            &[d],
-            &[d, f],
-            &[f],
-            &[f, d],
-            &[d],
-        ];
+        let want = self.shapes();
         let mut flat = Vec::with_capacity(12);
         for (t, w) in p.all().into_iter().zip(want) {
-            if t.dims() != w {
+            if t.dims() != w.as_slice() {
                 candle_core::bail!(
                     "encoder layer: a parameter is {:?}, expected {w:?}",
                     t.dims()

@@ -7,25 +7,18 @@ use girl_traits::Noise;
 /// parameters off their identity, so that their gradients are exercised).
 fn params(noise: &mut Noise, d: usize, ff: usize) -> Vec<Var> {
     let dev = Device::Cpu;
-    let shapes: [&[usize]; 12] = [
-        &[d],
-        &[d],
-        &[d, 3 * d],
-        &[3 * d],
-        &[d, d],
-        &[d],
-        &[d],
-        &[d],
-        &[d, ff],
-        &[ff],
-        &[ff, d],
-        &[d],
-    ];
+    let shapes = EncoderDims {
+        d,
+        ff,
+        heads: 1,
+        eps: 1e-5,
+    }
+    .shapes();
     shapes
         .iter()
         .enumerate()
         .map(|(i, s)| {
-            let t = noise.randn(*s, DType::F32, &dev).unwrap();
+            let t = noise.randn(s.as_slice(), DType::F32, &dev).unwrap();
             let t = match i {
                 0 | 6 => t.affine(0.1, 1.0).unwrap(),
                 _ if s.len() == 2 => t.affine(1.0 / (s[0] as f64).sqrt(), 0.0).unwrap(),
