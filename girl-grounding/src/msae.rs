@@ -405,7 +405,6 @@ impl MsaeGrounder {
     /// temporal mask `[N, W]` (1 = replaced by the mask token).
     fn encode(&self, window: &Tensor, valid: &Tensor, mask: Option<&Tensor>) -> Result<Tensor> {
         let d = self.cfg.d_model;
-        let heads = self.cfg.heads;
         let x = window
             .to_dtype(DType::F32)?
             .broadcast_mul(&valid.unsqueeze(2)?)?;
@@ -419,19 +418,9 @@ impl MsaeGrounder {
         x = x.broadcast_add(&self.pos.unsqueeze(0)?)?;
         // Additive key-padding bias [N, W]: 0 for real states, −1e9 for padding.
         let bias = ((valid - 1.0)? * 1e9)?;
-        let fused = girl_nn::runtime::fused_on(x.device()) && x.dtype() == DType::F32;
         for b in &self.blocks {
-            if fused {
-                // the whole layer as one op (girl_nn::encoder): the same arithmetic
-                x = girl_nn::encoder::encoder_layer(&x, &b.params()?, &bias, self.layer_dims())?;
-                continue;
-            }
-            let h = b.ln1.forward(&x)?;
-            // softmax(q kᵀ/√dh + bias) v per head, one fused op on the CPU
-            let a = girl_nn::attention::attention(&b.qkv.fwd(&h)?, &bias, heads)?;
-            x = (x + b.out.fwd(&a)?)?;
-            let h = b.ln2.forward(&x)?;
-            x = (&x + b.ff2.fwd(&girl_nn::gelu::gelu(&b.ff1.fwd(&h)?)?)?)?;
+            // one op on the CPU, the layer's composition elsewhere (girl_nn::encoder)
+            x = girl_nn::encoder::encoder_layer(&x, &b.params()?, &bias, self.layer_dims())?;
         }
         self.ln_f.forward(&x)
     }

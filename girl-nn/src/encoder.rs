@@ -637,8 +637,9 @@ pub fn encoder_layer(
     encoder_layer_ops(x, params, bias, dims)
 }
 
-/// [`encoder_layer`] composed of girl-nn's ops (LayerNorm, dense, attention, GELU): the
-/// reference.
+/// [`encoder_layer`] composed of girl-nn's ops (LayerNorm, dense, attention, GELU), each fused
+/// or not as [`crate::runtime::set_fused_ops`] says: the reference, and the path off the CPU or
+/// with fused ops off.
 pub fn encoder_layer_ops(
     x: &Tensor,
     p: &EncoderParams<'_>,
@@ -647,7 +648,9 @@ pub fn encoder_layer_ops(
 ) -> girl_traits::Result<Tensor> {
     dims.check()?;
     let eps = f64::from(dims.eps);
-    let lin = |x: &Tensor, (w, b): (&Tensor, &Tensor)| x.broadcast_matmul(w)?.broadcast_add(b);
+    let lin = |x: &Tensor, (w, b): (&Tensor, &Tensor)| {
+        crate::dense::dense(x, w, Some(b), crate::DenseAct::Identity)
+    };
     let h = crate::layers::layer_norm(x, p.ln1.0, p.ln1.1, eps)?;
     let a = crate::attention::attention(&lin(&h, p.qkv)?, bias, dims.heads)?;
     let x = (x + lin(&a, p.out)?)?;
