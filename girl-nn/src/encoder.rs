@@ -26,7 +26,7 @@ use rayon::prelude::*;
 
 use crate::cpu::{col_sums, data, gelu as gelu1, gelu_slope, slice};
 use crate::gemm::{gemm, MatRef, Mode, Threads};
-use crate::norm::moments;
+use crate::norm::{ln_bwd_row, ln_row};
 use crate::simd_fn;
 
 /// Windows per block of the fused passes.
@@ -174,43 +174,25 @@ impl EncoderDims {
 }
 
 simd_fn! {
-    /// LayerNorm of the rows of `x`: `xhat`, `rstd` per row, and `h = xhat · w + b`.
+    /// LayerNorm of the rows of `x` ([`ln_row`] each): `xhat`, `rstd` per row, and `h`.
     #[allow(clippy::too_many_arguments)]
     fn ln_rows(x: &[f32], w: &[f32], b: &[f32], eps: f32, xhat: &mut [f32], rstd: &mut [f32], h: &mut [f32]) {
         let d = w.len();
         for (r, xr) in x.chunks_exact(d).enumerate() {
-            let (mean, rs) = moments(xr, eps);
-            rstd[r] = rs;
-            let (xh, hr) = (&mut xhat[r * d..][..d], &mut h[r * d..][..d]);
-            for j in 0..d {
-                xh[j] = (xr[j] - mean) * rs;
-                hr[j] = xh[j] * w[j] + b[j];
-            }
+            rstd[r] = ln_row(xr, w, b, eps, &mut xhat[r * d..][..d], &mut h[r * d..][..d]);
         }
     }
 }
 
 simd_fn! {
-    /// LayerNorm's backward pass over rows: `dx += rstd (ĝ − mean ĝ − x̂ mean(ĝ x̂))` with
-    /// `ĝ = g ⊙ w`, and the parameter gradients `dw += Σ g x̂`, `db += Σ g`.
+    /// LayerNorm's backward pass over rows ([`ln_bwd_row`] each): `dx` added to, `dw` and `db`
+    /// summed over the rows.
     #[allow(clippy::too_many_arguments)]
     fn ln_bwd_rows(g: &[f32], xhat: &[f32], rstd: &[f32], w: &[f32], dw: &mut [f32], db: &mut [f32], dx: &mut [f32], tmp: &mut [f32]) {
         let d = w.len();
         for (r, gr) in g.chunks_exact(d).enumerate() {
-            let xh = &xhat[r * d..][..d];
-            let (mut s1, mut s2) = (0.0f32, 0.0f32);
-            for j in 0..d {
-                tmp[j] = gr[j] * w[j];
-                dw[j] += gr[j] * xh[j];
-                db[j] += gr[j];
-                s1 += tmp[j];
-                s2 += tmp[j] * xh[j];
-            }
-            let (m1, m2, rs) = (s1 / d as f32, s2 / d as f32, rstd[r]);
             let out = &mut dx[r * d..][..d];
-            for j in 0..d {
-                out[j] += rs * (tmp[j] - m1 - xh[j] * m2);
-            }
+            ln_bwd_row(gr, &xhat[r * d..][..d], rstd[r], w, dw, db, tmp, Some(out), true);
         }
     }
 }

@@ -22,6 +22,65 @@ pub(crate) fn moments(row: &[f32], eps: f32) -> (f32, f32) {
     (mean, 1.0 / (var + eps).sqrt())
 }
 
+/// One row of LayerNorm: `x̂ = (x − mean)·rstd` into `xhat` and `y = x̂ ⊙ w + b`; returns `rstd`.
+/// The row arithmetic of [`LayerNormOp`] and of the fused encoder layer
+/// ([`crate::encoder`]), which saves `x̂` for its backward pass.
+#[inline(always)]
+pub(crate) fn ln_row(
+    x: &[f32],
+    w: &[f32],
+    b: &[f32],
+    eps: f32,
+    xhat: &mut [f32],
+    y: &mut [f32],
+) -> f32 {
+    let (mean, rstd) = moments(x, eps);
+    for j in 0..w.len() {
+        xhat[j] = (x[j] - mean) * rstd;
+        y[j] = xhat[j] * w[j] + b[j];
+    }
+    rstd
+}
+
+/// One row of LayerNorm's backward pass from the row's `x̂` and `rstd`: `dw += g ⊙ x̂`,
+/// `db += g`, and, where `dx` is given, `dx = rstd (ĝ − mean ĝ − x̂ mean(ĝ x̂))` with `ĝ = g ⊙ w`
+/// (`tmp` holds `ĝ`), written or, with `add`, added. Shared by [`LayerNormOp`] and the fused
+/// encoder layer, like [`ln_row`].
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn ln_bwd_row(
+    g: &[f32],
+    xhat: &[f32],
+    rstd: f32,
+    w: &[f32],
+    dw: &mut [f32],
+    db: &mut [f32],
+    tmp: &mut [f32],
+    dx: Option<&mut [f32]>,
+    add: bool,
+) {
+    let d = w.len();
+    let (mut s1, mut s2) = (0.0f32, 0.0f32);
+    for j in 0..d {
+        tmp[j] = g[j] * w[j];
+        dw[j] += g[j] * xhat[j];
+        db[j] += g[j];
+        s1 += tmp[j];
+        s2 += tmp[j] * xhat[j];
+    }
+    if let Some(out) = dx {
+        let (m1, m2) = (s1 / d as f32, s2 / d as f32);
+        for j in 0..d {
+            let v = rstd * (tmp[j] - m1 - xhat[j] * m2);
+            if add {
+                out[j] += v;
+            } else {
+                out[j] = v;
+            }
+        }
+    }
+}
+
 /// The fused LayerNorm: `x` `[..., d]`, weight and bias `[d]`.
 #[derive(Clone, Copy, Debug)]
 pub struct LayerNormOp {
@@ -54,11 +113,9 @@ impl CustomOp3 for LayerNormOp {
             y.par_chunks_mut(block)
                 .zip(x.par_chunks(block))
                 .for_each(|(yc, xc)| {
+                    let mut xhat = vec![0.0f32; d];
                     for (yr, xr) in yc.chunks_exact_mut(d).zip(xc.chunks_exact(d)) {
-                        let (mean, rstd) = moments(xr, self.eps);
-                        for j in 0..d {
-                            yr[j] = (xr[j] - mean) * rstd * w[j] + b[j];
-                        }
+                        ln_row(xr, w, b, self.eps, &mut xhat, yr);
                     }
                 });
         }
@@ -92,22 +149,13 @@ impl CustomOp3 for LayerNormOp {
             let mut dxhat = vec![0.0f32; d];
             for (r, (xr, gr)) in xc.chunks_exact(d).zip(gc.chunks_exact(d)).enumerate() {
                 let (mean, rstd) = moments(xr, eps);
-                let (mut s1, mut s2) = (0.0f32, 0.0f32);
                 for j in 0..d {
                     xhat[j] = (xr[j] - mean) * rstd;
-                    dxhat[j] = gr[j] * ws[j];
-                    dw[j] += gr[j] * xhat[j];
-                    db[j] += gr[j];
-                    s1 += dxhat[j];
-                    s2 += dxhat[j] * xhat[j];
                 }
-                if let Some(dxc) = dxc.as_deref_mut() {
-                    let (m1, m2) = (s1 / d as f32, s2 / d as f32);
-                    let out = &mut dxc[r * d..(r + 1) * d];
-                    for j in 0..d {
-                        out[j] = rstd * (dxhat[j] - m1 - xhat[j] * m2);
-                    }
-                }
+                let out = dxc.as_deref_mut().map(|dxc| &mut dxc[r * d..(r + 1) * d]);
+                ln_bwd_row(
+                    gr, &xhat, rstd, ws, &mut dw, &mut db, &mut dxhat, out, false,
+                );
             }
             (dw, db)
         };
