@@ -22,8 +22,18 @@ pub(crate) fn moments(row: &[f32], eps: f32) -> (f32, f32) {
     (mean, 1.0 / (var + eps).sqrt())
 }
 
-/// One row of LayerNorm: `x̂ = (x − mean)·rstd` into `xhat` and `y = x̂ ⊙ w + b`; returns `rstd`.
-/// The row arithmetic of [`LayerNormOp`] and of the fused encoder layer
+/// `x̂ = (x − mean)·rstd` of one row into `xhat`; returns `rstd`.
+#[inline(always)]
+fn normalise_row(x: &[f32], eps: f32, xhat: &mut [f32]) -> f32 {
+    let (mean, rstd) = moments(x, eps);
+    for (h, &v) in xhat.iter_mut().zip(x) {
+        *h = (v - mean) * rstd;
+    }
+    rstd
+}
+
+/// One row of LayerNorm: `x̂` into `xhat` ([`normalise_row`]) and `y = x̂ ⊙ w + b`; returns
+/// `rstd`. The row arithmetic of [`LayerNormOp`] and of the fused encoder layer
 /// ([`crate::encoder`]), which saves `x̂` for its backward pass.
 #[inline(always)]
 pub(crate) fn ln_row(
@@ -34,9 +44,8 @@ pub(crate) fn ln_row(
     xhat: &mut [f32],
     y: &mut [f32],
 ) -> f32 {
-    let (mean, rstd) = moments(x, eps);
+    let rstd = normalise_row(x, eps, xhat);
     for j in 0..w.len() {
-        xhat[j] = (x[j] - mean) * rstd;
         y[j] = xhat[j] * w[j] + b[j];
     }
     rstd
@@ -148,10 +157,7 @@ impl CustomOp3 for LayerNormOp {
             let mut xhat = vec![0.0f32; d];
             let mut dxhat = vec![0.0f32; d];
             for (r, (xr, gr)) in xc.chunks_exact(d).zip(gc.chunks_exact(d)).enumerate() {
-                let (mean, rstd) = moments(xr, eps);
-                for j in 0..d {
-                    xhat[j] = (xr[j] - mean) * rstd;
-                }
+                let rstd = normalise_row(xr, eps, &mut xhat);
                 let out = dxc.as_deref_mut().map(|dxc| &mut dxc[r * d..(r + 1) * d]);
                 ln_bwd_row(
                     gr, &xhat, rstd, ws, &mut dw, &mut db, &mut dxhat, out, false,

@@ -24,8 +24,8 @@ fn accumulated_gradients_match_hand_written_ones() {
     let x = Var::new(&xs, &dev).unwrap();
     let a = Var::new(&as_, &dev).unwrap();
     let (xt, at) = (x.as_tensor(), a.as_tensor());
-    // x feeds six terms (fan-in on x), a two; subtraction, negation, tanh, division, a sum over
-    // a broadcast, exp and a narrow each reach a node first once
+    // x feeds five terms (fan-in on x), a three; subtraction, negation, tanh, division, a sum
+    // over a broadcast, exp and a narrow each reach a node first once
     let y = ((xt * at).unwrap() - xt).unwrap();
     let y = (y + xt.tanh().unwrap()).unwrap();
     let y = (y - (xt / at).unwrap()).unwrap();
