@@ -12,7 +12,7 @@ use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor};
 use rayon::prelude::*;
 
 use crate::cpu::{data, elu, elu_slope, rows_per_task, sigmoid, slice};
-use crate::gemm::{gemm, MatRef as Mat, Mode, Threads};
+use crate::gemm::{gemm, gemm_new, MatRef as Mat, Mode, Threads};
 use crate::simd_fn;
 
 /// The activation a [`Dense`] layer applies.
@@ -55,6 +55,27 @@ simd_fn! {
 
 /// Element-wise passes over at least this many values are split over rayon's threads.
 const PAR_MIN: usize = 1 << 16;
+
+/// `dy ⊙ act′(y)` into a new buffer, in blocks of [`PAR_MIN`] over rayon's threads (the values
+/// of [`slope_product`]: element-wise, without contraction, the same bits on every kernel
+/// variant), written once rather than zeroed first.
+fn slopes(act: DenseAct, g: &[f32], y: &[f32]) -> Vec<f32> {
+    fn map(g: &[f32], y: &[f32], f: impl Fn(f32, f32) -> f32 + Send + Sync) -> Vec<f32> {
+        let mut out = Vec::new();
+        g.par_iter()
+            .zip(y)
+            .with_min_len(PAR_MIN)
+            .map(|(&g, &y)| f(g, y))
+            .collect_into_vec(&mut out);
+        out
+    }
+    match act {
+        DenseAct::Identity => g.to_vec(),
+        DenseAct::Elu => map(g, y, |g, y| g * elu_slope(y)),
+        DenseAct::Relu => map(g, y, |g, y| if y > 0.0 { g } else { 0.0 }),
+        DenseAct::Sigmoid => map(g, y, |g, y| g * (y * (1.0 - y))),
+    }
+}
 
 /// The column sums of a `[rows, c]` matrix from its row blocks' partial sums, each block given
 /// as its values by `blocks` (which may compute them in the same pass).
@@ -113,19 +134,18 @@ impl Dense {
         b: Option<&[f32]>,
         (n, k, m): (usize, usize, usize),
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let mut y = vec![0.0f32; n * m];
-        if let Some(b) = b {
-            for row in y.chunks_exact_mut(m) {
-                row.copy_from_slice(b);
+        let (xm, wm) = (Mat::dense(x, n, k), Mat::dense(w, k, m));
+        // the bias rows, accumulated onto; without a bias the product into a fresh buffer
+        // (`0 + v = v`: the same values either way, and no zero fill)
+        let mut y = match b {
+            Some(b) => {
+                let mut y = Vec::with_capacity(n * m);
+                (0..n).for_each(|_| y.extend_from_slice(b));
+                gemm(&mut y, xm, wm, Mode::Add, Threads::Pool)?;
+                y
             }
-        }
-        gemm(
-            &mut y,
-            Mat::dense(x, n, k),
-            Mat::dense(w, k, m),
-            Mode::Add,
-            Threads::Pool,
-        )?;
+            None => gemm_new(xm, wm, Threads::Pool)?,
+        };
         if self.act != DenseAct::Identity {
             let act = self.act;
             y.par_chunks_mut(PAR_MIN).for_each(|c| activate(act, c));
@@ -159,11 +179,7 @@ impl Dense {
         let dv: &[f32] = if act == DenseAct::Identity {
             g
         } else {
-            let mut v = vec![0.0f32; n * m];
-            v.par_chunks_mut(PAR_MIN)
-                .zip(g.par_chunks(PAR_MIN).zip(y.par_chunks(PAR_MIN)))
-                .for_each(|(d, (g, y))| slope_product(act, d, g, y));
-            owned = v;
+            owned = slopes(act, g, y);
             &owned
         };
         let dev = x.device();
@@ -171,37 +187,30 @@ impl Dense {
         // product on one, rather than one after the other on both. Each is computed only for
         // an input that is tracked: a detached weight (imagination through a detached world
         // model) gets no dW.
-        let mut dx = x.track_op().then(|| vec![0.0f32; n * k]);
-        let mut dw = w.track_op().then(|| vec![0.0f32; k * m]);
-        let side_by_side = dx.is_some() && dw.is_some() && crate::cpu::num_threads() > 1;
+        let (want_x, want_w) = (x.track_op(), w.track_op());
+        let side_by_side = want_x && want_w && crate::cpu::num_threads() > 1;
         let threads = if side_by_side {
             Threads::Caller
         } else {
             Threads::Pool
         };
-        let grad_x = |dx: &mut Vec<f32>| {
+        let grad_x = || {
             let (dv, wt) = (Mat::dense(dv, n, m), Mat::dense(ws, k, m).t());
-            gemm(dx, dv, wt, Mode::Set, threads)
+            gemm_new(dv, wt, threads)
         };
-        let grad_w = |dw: &mut Vec<f32>| {
+        let grad_w = || {
             let (xt, dv) = (Mat::dense(xs, n, k).t(), Mat::dense(dv, n, m));
-            gemm(dw, xt, dv, Mode::Set, threads)
+            gemm_new(xt, dv, threads)
         };
-        match (dx.as_mut(), dw.as_mut()) {
-            (Some(dx), Some(dw)) if side_by_side => {
-                let (a, b) = rayon::join(|| grad_x(dx), || grad_w(dw));
-                a?;
-                b?;
-            }
-            (dx, dw) => {
-                if let Some(dx) = dx {
-                    grad_x(dx)?;
-                }
-                if let Some(dw) = dw {
-                    grad_w(dw)?;
-                }
-            }
-        }
+        let (dx, dw) = if side_by_side {
+            let (a, b) = rayon::join(grad_x, grad_w);
+            (Some(a?), Some(b?))
+        } else {
+            (
+                want_x.then(grad_x).transpose()?,
+                want_w.then(grad_w).transpose()?,
+            )
+        };
         let dx = dx.map(|dx| Tensor::from_vec(dx, (n, k), dev)).transpose()?;
         let dw = dw.map(|dw| Tensor::from_vec(dw, (k, m), dev)).transpose()?;
         let db = if with_bias {

@@ -201,13 +201,27 @@ pub(crate) fn dst_fits(m: usize, n: usize, rs: usize, len: usize) -> bool {
     m == 0 || n == 0 || (rs >= n && extent(m, n, rs, 1).is_some_and(|e| e <= len))
 }
 
-/// Products of at least this many multiply-adds may use rayon's threads.
-const PARALLEL_MIN: usize = 1 << 25;
+/// Whether `lhs [m, k] · rhs [k, n]` fits: inner dimensions that agree and views inside their
+/// slices.
+fn check_operands(lhs: MatRef<'_>, rhs: MatRef<'_>) -> candle_core::Result<()> {
+    if rhs.rows != lhs.cols || !lhs.in_bounds() || !rhs.in_bounds() {
+        candle_core::bail!(
+            "GEMM operands: expected [{m}, {k}] · [{k}, {n}] inside their slices, got [{m}, {k}] \
+             · [{}, {n}] ({} and {} values)",
+            rhs.rows,
+            lhs.data.len(),
+            rhs.data.len(),
+            m = lhs.rows,
+            k = lhs.cols,
+            n = rhs.cols,
+        )
+    }
+    Ok(())
+}
 
 /// `dst [m, n] (+)= scale · lhs [m, k] · rhs [k, n]` on the `gemm` crate, `dst` row-major with
-/// row stride `dst_rs ≥ n`; with `parallel`, a large product runs on rayon's threads. The one
-/// place the workspace calls into `gemm`: operands out of bounds are an error, never a read or
-/// write outside the slices.
+/// row stride `dst_rs ≥ n`; with `parallel`, a large product runs on rayon's threads. Operands
+/// or a destination out of bounds are an error, never a read or write outside the slices.
 fn product(
     dst: &mut [f32],
     dst_rs: usize,
@@ -218,11 +232,10 @@ fn product(
     parallel: bool,
 ) -> candle_core::Result<()> {
     let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
-    if rhs.rows != k || !lhs.in_bounds() || !rhs.in_bounds() || !dst_fits(m, n, dst_rs, dst.len()) {
+    check_operands(lhs, rhs)?;
+    if !dst_fits(m, n, dst_rs, dst.len()) {
         candle_core::bail!(
-            "GEMM operands: expected [{m}, {k}] · [{k}, {n}] inside their slices, got [{m}, {k}] \
-             · [{}, {n}], dst {} values with row stride {dst_rs}",
-            rhs.rows,
+            "GEMM destination: [{m}, {n}] with row stride {dst_rs} does not fit {} values",
             dst.len()
         )
     }
@@ -237,22 +250,100 @@ fn product(
         }
         return Ok(());
     }
+    // SAFETY: the operands were checked to lie inside their slices, and `[m, n]` with row
+    // stride `dst_rs` inside `dst`, which holds initialised values and, borrowed mutably,
+    // aliases neither operand; m, n, k > 0.
+    #[allow(unsafe_code)]
+    unsafe {
+        raw_product(
+            dst.as_mut_ptr(),
+            dst_rs,
+            lhs,
+            rhs,
+            accumulate,
+            scale,
+            parallel,
+        )
+    };
+    Ok(())
+}
+
+/// `lhs [m, k] · rhs [k, n]` into a new row-major `Vec` `[m, n]`: what [`gemm()`] with
+/// [`Mode::Set`] writes into a zeroed buffer, bit for bit, without zeroing the buffer first
+/// (the `gemm` crate never reads its destination when told not to). [`Threads::Halves`], which
+/// runs the halves in buffers of their own, and empty products take the zeroed buffer.
+pub fn gemm_new(
+    lhs: MatRef<'_>,
+    rhs: MatRef<'_>,
+    threads: Threads,
+) -> candle_core::Result<Vec<f32>> {
+    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
+    check_operands(lhs, rhs)?;
+    let Some(len) = m.checked_mul(n) else {
+        candle_core::bail!("GEMM destination: [{m}, {n}] overflows")
+    };
+    if threads == Threads::Halves || len == 0 || k == 0 {
+        let mut out = vec![0.0f32; len];
+        gemm(&mut out, lhs, rhs, Mode::Set, threads)?;
+        return Ok(out);
+    }
+    let mut out = Vec::<f32>::with_capacity(len);
+    // SAFETY: the operands were checked to lie inside their slices; `out` has room for the
+    // `len = m·n` values of a dense `[m, n]` (row stride n) and aliases neither operand; m, n,
+    // k > 0. With `accumulate` false the `gemm` crate writes every element of the destination
+    // before it reads any (its first pass over the inner dimension stores `lhs·rhs`, later
+    // ones add to what the first stored), so all `len` values are initialised when it returns
+    // and `set_len` exposes no uninitialised memory. A panic inside leaves the length at 0.
+    #[allow(unsafe_code)]
+    unsafe {
+        raw_product(
+            out.as_mut_ptr(),
+            n,
+            lhs,
+            rhs,
+            false,
+            1.0,
+            threads == Threads::Pool,
+        );
+        out.set_len(len);
+    }
+    Ok(out)
+}
+
+/// Products of at least this many multiply-adds may use rayon's threads.
+const PARALLEL_MIN: usize = 1 << 25;
+
+/// The call into the `gemm` crate, the one place the workspace makes it.
+///
+/// # Safety
+/// `lhs` and `rhs` lie inside their slices (`check_operands`) with m, n, k > 0; `dst` is valid
+/// for writes of the `[m, n]` block with row stride `dst_rs ≥ n` and aliases neither operand;
+/// with `accumulate`, that block is initialised.
+#[allow(unsafe_code)]
+unsafe fn raw_product(
+    dst: *mut f32,
+    dst_rs: usize,
+    lhs: MatRef<'_>,
+    rhs: MatRef<'_>,
+    accumulate: bool,
+    scale: f32,
+    parallel: bool,
+) {
+    let (m, k, n) = (lhs.rows, lhs.cols, rhs.cols);
     let threads = rayon::current_num_threads();
     let par = if parallel && threads > 1 && m * n * k >= PARALLEL_MIN {
         gemm::Parallelism::Rayon(threads)
     } else {
         gemm::Parallelism::None
     };
-    // SAFETY: the checks above keep every element the kernel reads inside `lhs.data` and
-    // `rhs.data`, and every element it writes, `(i, j) ↦ i·dst_rs + j`, inside `dst`; `dst` is
-    // borrowed mutably, so it aliases neither operand.
-    #[allow(unsafe_code)]
+    // SAFETY: the caller's contract: every element read lies inside `lhs.data` and
+    // `rhs.data`, every element written, `(i, j) ↦ i·dst_rs + j`, inside `dst`'s block.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst,
             1,
             dst_rs as isize,
             accumulate,
@@ -270,7 +361,6 @@ fn product(
             par,
         )
     }
-    Ok(())
 }
 
 /// Runs `left` and `right` side by side on the column blocks `..split` and `split..` of a

@@ -184,3 +184,72 @@ fn packed_product_speed() {
         println!("packed {packed_gf:.0} GFLOP/s, gemm crate split {split_gf:.0} GFLOP/s");
     }
 }
+
+/// [`gemm_new`] gives the bits of [`Mode::Set`] into a zeroed buffer on every thread choice,
+/// for plain, transposed and strided views, above and below the size where the `gemm` crate
+/// threads, and for empty and `k = 0` products; operands that do not fit are an error.
+#[test]
+fn gemm_new_matches_set_into_zeros() {
+    let vals = |len: usize, seed: u32| -> Vec<f32> {
+        (0..len)
+            .map(|i| ((i as u32).wrapping_mul(2_654_435_761).wrapping_add(seed) >> 8) as f32)
+            .map(|v| v / (1u32 << 24) as f32 - 0.5)
+            .collect()
+    };
+    // (m, k, n): odd edges, a 16 × 16 product (the crate's small path) and one past 2²⁵
+    for (m, k, n) in [
+        (1, 1, 1),
+        (7, 3, 5),
+        (16, 16, 16),
+        (50, 33, 130),
+        (512, 256, 257),
+    ] {
+        let (a, b) = (vals(m * k + 3, 1), vals(k * n + 5, 2));
+        let views = [
+            (MatRef::dense(&a, m, k), MatRef::dense(&b, k, n)),
+            (MatRef::dense(&a, k, m).t(), MatRef::dense(&b, n, k).t()),
+            (
+                MatRef::strided(&a[3..], m, k, k),
+                MatRef::strided(&b[5..], k, n, n),
+            ),
+        ];
+        for (lhs, rhs) in views {
+            for t in [Threads::Caller, Threads::Pool, Threads::Halves] {
+                let mut want = vec![0.0f32; m * n];
+                gemm(&mut want, lhs, rhs, Mode::Set, t).unwrap();
+                let got = gemm_new(lhs, rhs, t).unwrap();
+                assert_eq!(got.len(), m * n);
+                let same = got
+                    .iter()
+                    .zip(&want)
+                    .all(|(g, w)| g.to_bits() == w.to_bits());
+                assert!(same, "({m}, {k}, {n}) on {t:?}");
+            }
+        }
+    }
+    let a = [1.0f32; 6];
+    let none = MatRef::dense(&a, 3, 0);
+    assert_eq!(
+        gemm_new(none, MatRef::dense(&a, 0, 2), Threads::Pool).unwrap(),
+        [0.0; 6]
+    );
+    assert!(gemm_new(
+        MatRef::dense(&a, 0, 3),
+        MatRef::dense(&a, 3, 2),
+        Threads::Caller
+    )
+    .unwrap()
+    .is_empty());
+    assert!(gemm_new(
+        MatRef::dense(&a, 2, 3),
+        MatRef::dense(&a, 2, 3),
+        Threads::Pool
+    )
+    .is_err());
+    assert!(gemm_new(
+        MatRef::dense(&a[..5], 2, 3),
+        MatRef::dense(&a, 3, 2),
+        Threads::Caller
+    )
+    .is_err());
+}
