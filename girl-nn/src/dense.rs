@@ -40,15 +40,35 @@ simd_fn! {
     }
 }
 
+/// `g · act′`, with `act′` read from the layer's output `y`: the one place the slopes are
+/// written, for [`slope_product`] and [`slopes`].
+#[inline(always)]
+fn slope(act: DenseAct, g: f32, y: f32) -> f32 {
+    match act {
+        DenseAct::Identity => g,
+        DenseAct::Elu => g * elu_slope(y),
+        DenseAct::Relu => {
+            if y > 0.0 {
+                g
+            } else {
+                0.0
+            }
+        }
+        DenseAct::Sigmoid => g * (y * (1.0 - y)),
+    }
+}
+
 simd_fn! {
     /// `d ← g ⊙ act′`, with `act′` read from the layer's output `y`.
     fn slope_product(act: DenseAct, d: &mut [f32], g: &[f32], y: &[f32]) {
         let it = d.iter_mut().zip(g.iter().zip(y));
+        // one loop per activation, each calling `slope` with a constant (its match folds away
+        // and the loop vectorises)
         match act {
-            DenseAct::Identity => it.for_each(|(d, (&g, _))| *d = g),
-            DenseAct::Elu => it.for_each(|(d, (&g, &y))| *d = g * elu_slope(y)),
-            DenseAct::Relu => it.for_each(|(d, (&g, &y))| *d = if y > 0.0 { g } else { 0.0 }),
-            DenseAct::Sigmoid => it.for_each(|(d, (&g, &y))| *d = g * (y * (1.0 - y))),
+            DenseAct::Identity => it.for_each(|(d, (&g, &y))| *d = slope(DenseAct::Identity, g, y)),
+            DenseAct::Elu => it.for_each(|(d, (&g, &y))| *d = slope(DenseAct::Elu, g, y)),
+            DenseAct::Relu => it.for_each(|(d, (&g, &y))| *d = slope(DenseAct::Relu, g, y)),
+            DenseAct::Sigmoid => it.for_each(|(d, (&g, &y))| *d = slope(DenseAct::Sigmoid, g, y)),
         }
     }
 }
@@ -57,24 +77,16 @@ simd_fn! {
 const PAR_MIN: usize = 1 << 16;
 
 /// `dy ⊙ act′(y)` into a new buffer, in blocks of [`PAR_MIN`] over rayon's threads (the values
-/// of [`slope_product`]: element-wise, without contraction, the same bits on every kernel
-/// variant), written once rather than zeroed first.
+/// of [`slope_product`], from the same [`slope`]: element-wise, without contraction, the same
+/// bits on every kernel variant), written once rather than zeroed first.
 fn slopes(act: DenseAct, g: &[f32], y: &[f32]) -> Vec<f32> {
-    fn map(g: &[f32], y: &[f32], f: impl Fn(f32, f32) -> f32 + Send + Sync) -> Vec<f32> {
-        let mut out = Vec::new();
-        g.par_iter()
-            .zip(y)
-            .with_min_len(PAR_MIN)
-            .map(|(&g, &y)| f(g, y))
-            .collect_into_vec(&mut out);
-        out
-    }
-    match act {
-        DenseAct::Identity => g.to_vec(),
-        DenseAct::Elu => map(g, y, |g, y| g * elu_slope(y)),
-        DenseAct::Relu => map(g, y, |g, y| if y > 0.0 { g } else { 0.0 }),
-        DenseAct::Sigmoid => map(g, y, |g, y| g * (y * (1.0 - y))),
-    }
+    let mut out = Vec::new();
+    g.par_iter()
+        .zip(y)
+        .with_min_len(PAR_MIN)
+        .map(|(&g, &y)| slope(act, g, y))
+        .collect_into_vec(&mut out);
+    out
 }
 
 /// The column sums of a `[rows, c]` matrix from its row blocks' partial sums, each block given
