@@ -267,6 +267,18 @@ impl ActorCritic {
         Ok(())
     }
 
+    /// A copy of the actor head's power-iteration vector, which sampled actions move (the
+    /// spectral norm takes one power-iteration step per sampled [`ActorCritic::act`]).
+    pub fn actor_power_vector(&self) -> Result<Tensor> {
+        self.actor.head_power_vector()
+    }
+
+    /// Sets the actor head's power-iteration vector back (from
+    /// [`ActorCritic::actor_power_vector`]).
+    pub fn set_actor_power_vector(&self, u: &Tensor) -> Result<()> {
+        self.actor.set_head_power_vector(u)
+    }
+
     /// Actions for features `[N, F]`: a tanh-squashed Gaussian sample (training, exploration) or
     /// its mode `tanh(μ)` (evaluation), with the sample's entropy estimate `−ln π(a)` `[N]`.
     pub fn act(

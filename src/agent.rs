@@ -102,6 +102,15 @@ pub struct Agent {
     state_norm: Option<StateNorm>,
 }
 
+/// What [`Agent::act`] moves in an agent besides its [`ActState`]: the posterior's and the
+/// policy's noise streams and the actor head's power-iteration vector ([`Agent::streams`]).
+#[derive(Clone, Debug)]
+pub struct ActingStreams {
+    noise: girl_traits::NoiseState,
+    policy_noise: girl_traits::NoiseState,
+    actor_power: Tensor,
+}
+
 /// What the agent keeps between env steps while acting.
 #[derive(Clone, Debug)]
 pub struct ActState {
@@ -322,16 +331,21 @@ impl Agent {
         Ok(a)
     }
 
-    /// The agent's two noise streams (to set aside around evaluation, which must not move
-    /// training's random streams).
-    pub fn noise_states(&self) -> (girl_traits::NoiseState, girl_traits::NoiseState) {
-        (self.noise.state(), self.policy_noise.state())
+    /// What acting moves besides the acting state: the two noise streams and the actor head's
+    /// power-iteration vector (to set aside around evaluation, which must not move training).
+    pub fn streams(&self) -> Result<ActingStreams> {
+        Ok(ActingStreams {
+            noise: self.noise.state(),
+            policy_noise: self.policy_noise.state(),
+            actor_power: self.ac.actor_power_vector()?,
+        })
     }
 
-    /// Restores [`Agent::noise_states`].
-    pub fn restore_noise(&mut self, s: &(girl_traits::NoiseState, girl_traits::NoiseState)) {
-        self.noise = Noise::from_state(&s.0);
-        self.policy_noise = Noise::from_state(&s.1);
+    /// Restores [`Agent::streams`].
+    pub fn restore_streams(&mut self, s: &ActingStreams) -> Result<()> {
+        self.noise = Noise::from_state(&s.noise);
+        self.policy_noise = Noise::from_state(&s.policy_noise);
+        self.ac.set_actor_power_vector(&s.actor_power)
     }
 
     /// Every tensor of the agent's state, for a checkpoint.

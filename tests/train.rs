@@ -66,6 +66,27 @@ fn resume_continues_exactly() {
     let _ = std::fs::remove_dir_all(&b);
 }
 
+#[test]
+fn evaluation_in_any_policy_mode_leaves_training_as_it_was() {
+    use girl::episode::PolicyMode;
+    let (a, b) = (tmp("evalmodes-a"), tmp("evalmodes-b"));
+    let cfg = || tiny("native/reacher", Preset::Girl, 400);
+    let mut plain = Trainer::open(&b, cfg()).unwrap().quiet();
+    plain.run().unwrap();
+    let want = plain.weights().unwrap();
+    // sampled actions move the noise streams and the actor head's power iteration; random
+    // ones draw actions: evaluation sets all of it back
+    let mut t = Trainer::open(&a, cfg()).unwrap().quiet();
+    for mode in [PolicyMode::Explore, PolicyMode::Random, PolicyMode::Greedy] {
+        let m = t.evaluate_with(2, mode).unwrap();
+        assert!(m["eval_return"].is_finite(), "{mode:?}: {m:?}");
+    }
+    t.run().unwrap();
+    assert_same_weights(&want, &t.weights().unwrap());
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}
+
 /// The largest difference between two runs' weights, tensor by tensor, relative to the
 /// tensor's largest magnitude, and the tensor it is in.
 fn worst_difference(a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)]) -> (f64, String) {

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use girl::episode::PolicyMode;
 use girl::presets::{Preset, Size};
 use girl::trainer::{RunConfig, Trainer};
 use girl_envs::{EnvOptions, ObsMode};
@@ -28,9 +29,24 @@ enum Command {
         /// Evaluation episodes per task.
         #[arg(long, default_value_t = 10)]
         episodes: usize,
+        /// The actions: the actor's mode (the evaluation protocol's), its samples (as training
+        /// collects) or uniform random ones, on the same held-out episode seeds.
+        #[arg(long, value_enum, default_value_t = EvalPolicy::Greedy)]
+        policy: EvalPolicy,
     },
     /// Report what is installed (Python side, GL backends) and how to fix what is missing.
     Doctor,
+}
+
+/// The actions `girl eval` plays.
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum EvalPolicy {
+    /// The actor's mode `tanh(μ)`.
+    Greedy,
+    /// Samples of the actor, as training collects.
+    Sample,
+    /// Uniform random actions.
+    Random,
 }
 
 #[derive(clap::Args, Debug)]
@@ -143,10 +159,19 @@ fn main() -> Result<()> {
             }
             eprintln!("run directory: {}", dir.display());
         }
-        Command::Eval { run_dir, episodes } => {
+        Command::Eval {
+            run_dir,
+            episodes,
+            policy,
+        } => {
             let mut t = Trainer::resume(&run_dir)
                 .with_context(|| format!("opening run directory {}", run_dir.display()))?;
-            let m = t.evaluate(episodes)?;
+            let mode = match policy {
+                EvalPolicy::Greedy => PolicyMode::Greedy,
+                EvalPolicy::Sample => PolicyMode::Explore,
+                EvalPolicy::Random => PolicyMode::Random,
+            };
+            let m = t.evaluate_with(episodes, mode)?;
             println!("{}", serde_json::to_string_pretty(&m)?);
         }
         Command::Doctor => {

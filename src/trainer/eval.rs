@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 
 use girl_rssm::RollGrounding;
-use girl_traits::{ensure_finite, Episode, Error as TraitsError, Evaluator, Metrics};
+use girl_traits::{ensure_finite, Episode, Error as TraitsError, Evaluator, Metrics, Noise};
 
 use super::rundir::store;
 use super::Trainer;
@@ -68,20 +68,28 @@ impl Trainer {
     /// first episode of each task (held out: never in the replay): `dfm` as eq:dfm defines it
     /// (the prior on the real `c_t`) and `dfm_imagined` (on `Ψ(h)`, as imagination rolls it).
     pub fn evaluate(&mut self, episodes: usize) -> Result<Metrics> {
-        let saved = self.agent.noise_states();
-        let m = self.evaluate_inner(episodes);
-        self.agent.restore_noise(&saved);
+        self.evaluate_with(episodes, PolicyMode::Greedy)
+    }
+
+    /// [`Trainer::evaluate`] with the actions of `policy`: the mode (`Greedy`, the protocol's
+    /// evaluation), the actor's samples (`Explore`, as training collects) or uniform random
+    /// actions (`Random`, the floor), on the same held-out episode seeds. Training's random
+    /// streams and the actor's state are left as they were.
+    pub fn evaluate_with(&mut self, episodes: usize, policy: PolicyMode) -> Result<Metrics> {
+        let saved = self.agent.streams()?;
+        let m = self.evaluate_inner(episodes, policy);
+        self.agent.restore_streams(&saved)?;
         m
     }
 
-    fn evaluate_inner(&mut self, episodes: usize) -> Result<Metrics> {
+    fn evaluate_inner(&mut self, episodes: usize, policy: PolicyMode) -> Result<Metrics> {
         let tasks = self.envs.len();
         let mut played = Vec::new();
         // eq:dfm's (the prior on the real c_t) and imagination's (on Ψ(h)): (sum, count)
         let (mut dfm, mut imagined) = ((0.0, 0.0), (0.0, 0.0));
         for task in 0..tasks {
             for ep in 0..episodes {
-                let (held, outcome) = self.held_out_episode(task, task * episodes + ep)?;
+                let (held, outcome) = self.held_out_episode(task, task * episodes + ep, policy)?;
                 played.push(outcome.episode(task));
                 if ep == 0 {
                     let both = [RollGrounding::Real, RollGrounding::Semantic];
@@ -107,9 +115,15 @@ impl Trainer {
         Ok(m)
     }
 
-    /// Evaluation episode `index` of `task` with the policy's mode, held out (never in the
-    /// training replay): the episode as a replay of its own, and its outcome.
-    fn held_out_episode(&mut self, task: usize, index: usize) -> Result<(Replay, EpisodeOutcome)> {
+    /// Evaluation episode `index` of `task` with `policy`'s actions, held out (never in the
+    /// training replay): the episode as a replay of its own, and its outcome. Random actions
+    /// draw from a stream of the episode's own seed, not from training's.
+    fn held_out_episode(
+        &mut self,
+        task: usize,
+        index: usize,
+        policy: PolicyMode,
+    ) -> Result<(Replay, EpisodeOutcome)> {
         let seed = self.episode_seed(u64::MAX / 2 + index as u64);
         let layout = *self.agent.layout();
         let mut held = Replay::new(
@@ -120,16 +134,17 @@ impl Trainer {
                 memory_budget: None,
             },
         )?;
+        let mut actions = Noise::new(seed ^ 0x7a6e);
         let env = &mut *self.envs[task];
         let outcome = run_episode(
             env,
             &mut self.agent,
             task,
             seed,
-            self.action_noise.rng(),
+            actions.rng(),
             |agent, t| {
                 store(agent, &mut held, task, t)?;
-                Ok(PolicyMode::Greedy)
+                Ok(policy)
             },
         )?;
         Ok((held, outcome))
@@ -152,9 +167,9 @@ impl Trainer {
             )
             .into());
         }
-        let saved = self.agent.noise_states();
+        let saved = self.agent.streams()?;
         let out = (|| {
-            let (held, outcome) = self.held_out_episode(task, episode)?;
+            let (held, outcome) = self.held_out_episode(task, episode, PolicyMode::Greedy)?;
             let preds = self
                 .agent
                 .replay_open_loop(&held, task, horizon, groundings)?
@@ -166,7 +181,7 @@ impl Trainer {
                 })?;
             Ok((preds, outcome.ret))
         })();
-        self.agent.restore_noise(&saved);
+        self.agent.restore_streams(&saved)?;
         out
     }
 
@@ -187,12 +202,13 @@ impl Trainer {
             )
             .into());
         }
-        let saved = self.agent.noise_states();
+        let saved = self.agent.streams()?;
         let out = (|| {
             let mut sums: BTreeMap<usize, (f64, f64)> = BTreeMap::new();
             for task in 0..self.envs.len() {
                 for ep in 0..episodes {
-                    let (held, _) = self.held_out_episode(task, task * episodes + ep)?;
+                    let (held, _) =
+                        self.held_out_episode(task, task * episodes + ep, PolicyMode::Greedy)?;
                     let Some(d) = self.agent.replay_dfm(&held, task, longest)? else {
                         continue;
                     };
@@ -210,7 +226,7 @@ impl Trainer {
             }
             Ok(sums.into_iter().map(|(l, (s, n))| (l, s / n)).collect())
         })();
-        self.agent.restore_noise(&saved);
+        self.agent.restore_streams(&saved)?;
         out
     }
 }
