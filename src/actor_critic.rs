@@ -41,8 +41,28 @@ pub struct ActorCriticConfig {
     pub gamma: f64,
     /// λ of the λ-returns (0.95).
     pub lambda: f64,
-    /// Entropy bonus weight η (3·10⁻⁴, DreamerV3's).
+    /// Entropy bonus weight η (3·10⁻⁴, DreamerV3's); with an [`entropy_target`] the
+    /// temperature's starting value.
+    ///
+    /// [`entropy_target`]: ActorCriticConfig::entropy_target
     pub entropy: f64,
+    /// Target entropy in nats per action dimension (`None`: the bonus stays at `entropy`). With a
+    /// target the bonus's weight α is a temperature updated after every actor step by dual
+    /// descent, `ln α ← ln α − entropy_lr · (H̄ / |A| − target)` (H̄ the imagined rollout's mean
+    /// entropy estimate), clipped to [`entropy_min`, `entropy_max`], as SAC tunes its
+    /// temperature: α falls while the actor is more random than the target and rises when it
+    /// saturates. The tanh-squashed actor's entropy is at most about 0.67 nats per dimension
+    /// (σ = `max_std` = 1); SAC's target is −1.
+    ///
+    /// [`entropy_min`]: ActorCriticConfig::entropy_min
+    /// [`entropy_max`]: ActorCriticConfig::entropy_max
+    pub entropy_target: Option<f64>,
+    /// Step of the temperature's dual update, in `ln α` per nat of the gap per update (10⁻²).
+    pub entropy_lr: f64,
+    /// Smallest temperature (10⁻⁶).
+    pub entropy_min: f64,
+    /// Largest temperature (1).
+    pub entropy_max: f64,
     /// Smallest action std before the tanh (0.1).
     pub min_std: f64,
     /// Largest action std before the tanh (1.0).
@@ -73,6 +93,10 @@ impl ActorCriticConfig {
             gamma: 0.995,
             lambda: 0.95,
             entropy: 3e-4,
+            entropy_target: None,
+            entropy_lr: 1e-2,
+            entropy_min: 1e-6,
+            entropy_max: 1.0,
             min_std: 0.1,
             max_std: 1.0,
             slow_critic_fraction: 0.02,
@@ -135,6 +159,23 @@ impl ActorCriticConfig {
             .into());
         }
         ensure_finite("actor_critic.entropy", self.entropy)?;
+        if let Some(target) = self.entropy_target {
+            ensure_finite("actor_critic.entropy_target", target)?;
+            if ensure_finite("actor_critic.entropy_lr", self.entropy_lr)? < 0.0 {
+                return Err(TraitsError::invalid("actor_critic.entropy_lr", "must be ≥ 0").into());
+            }
+            let (lo, hi) = (self.entropy_min, self.entropy_max);
+            if !(lo > 0.0 && lo <= self.entropy && self.entropy <= hi && hi.is_finite()) {
+                return Err(TraitsError::invalid(
+                    "actor_critic.entropy_min/entropy/entropy_max",
+                    format!(
+                        "a tuned temperature needs 0 < entropy_min ≤ entropy ≤ entropy_max < ∞, got {lo} ≤ {} ≤ {hi}",
+                        self.entropy
+                    ),
+                )
+                .into());
+            }
+        }
         ensure_finite("actor_critic.slow_critic_reg", self.slow_critic_reg)?;
         Ok(())
     }
@@ -166,6 +207,8 @@ pub struct ActorCritic {
     actor_opt: Adam,
     critic_opt: Adam,
     norm: ReturnNorm,
+    /// The entropy bonus's weight α: `cfg.entropy`, or the tuned temperature with a target.
+    temperature: f64,
 }
 
 fn named_vars(varmap: &VarMap, prefix: &str) -> Result<Vec<(String, Var)>> {
@@ -236,6 +279,7 @@ impl ActorCritic {
             AdamParams::with_lr(cfg.critic_lr),
         )?;
         let norm = ReturnNorm::new(cfg.return_norm_decay);
+        let temperature = cfg.entropy;
         Ok(Self {
             cfg,
             feat_dim,
@@ -247,6 +291,7 @@ impl ActorCritic {
             actor_opt,
             critic_opt,
             norm,
+            temperature,
         })
     }
 
@@ -346,7 +391,7 @@ impl ActorCritic {
 
         // actor: maximise normalised returns (+ entropy), gradients through the imagined rollout
         // the entropy estimates stay in the graph: the bonus must reach the actor
-        let objective = ((&returns / scale)? + (&traj.entropies * self.cfg.entropy)?)?;
+        let objective = ((&returns / scale)? + (&traj.entropies * self.temperature)?)?;
         let actor_loss = (objective * &weights)?.mean_all()?.neg()?;
         let mut actor_grads = actor_loss.backward()?;
         let actor_vars = self.actor_opt.vars();
@@ -390,6 +435,13 @@ impl ActorCritic {
             self.cfg.slow_critic_fraction,
         )?;
 
+        let entropy = scalar(&traj.entropies)?;
+        if let Some(target) = self.cfg.entropy_target {
+            let gap = entropy / self.action_dim as f64 - target;
+            let ln = self.temperature.ln() - self.cfg.entropy_lr * gap;
+            self.temperature = ln.exp().clamp(self.cfg.entropy_min, self.cfg.entropy_max);
+        }
+
         let mut m = Metrics::new();
         m.insert("actor_loss".into(), scalar(&actor_loss)?);
         m.insert("critic_loss".into(), scalar(&critic_loss)?);
@@ -397,7 +449,8 @@ impl ActorCritic {
         m.insert("critic_grad_norm".into(), critic_norm);
         m.insert("imag_return".into(), scalar(&returns)?);
         m.insert("imag_value".into(), scalar(&values)?);
-        m.insert("imag_entropy".into(), scalar(&traj.entropies)?);
+        m.insert("imag_entropy".into(), entropy);
+        m.insert("entropy_temperature".into(), self.temperature);
         m.insert("return_scale".into(), scale);
         for (k, v) in &m {
             ensure_finite(k, *v)?;
@@ -458,6 +511,41 @@ impl ActorCritic {
     /// Replaces the return normaliser (when resuming).
     pub fn set_return_norm(&mut self, norm: ReturnNorm) {
         self.norm = norm;
+    }
+
+    /// The entropy bonus's weight α in the next update: `entropy`, or the tuned temperature
+    /// when the config sets an `entropy_target` (it goes into checkpoints then).
+    pub fn temperature(&self) -> f64 {
+        self.temperature
+    }
+
+    /// Sets the tuned temperature (when resuming); without an `entropy_target` the weight stays
+    /// `entropy` and this is refused. The value must be inside [`entropy_min`, `entropy_max`].
+    ///
+    /// [`entropy_min`]: ActorCriticConfig::entropy_min
+    /// [`entropy_max`]: ActorCriticConfig::entropy_max
+    pub fn set_temperature(&mut self, t: f64) -> Result<()> {
+        if self.cfg.entropy_target.is_none() {
+            return Err(TraitsError::invalid(
+                "entropy_temperature",
+                "set without actor_critic.entropy_target",
+            )
+            .into());
+        }
+        if !(self.cfg.entropy_min..=self.cfg.entropy_max)
+            .contains(&ensure_finite("entropy_temperature", t)?)
+        {
+            return Err(TraitsError::invalid(
+                "entropy_temperature",
+                format!(
+                    "{t} is outside [{}, {}]",
+                    self.cfg.entropy_min, self.cfg.entropy_max
+                ),
+            )
+            .into());
+        }
+        self.temperature = t;
+        Ok(())
     }
 }
 

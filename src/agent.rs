@@ -401,6 +401,11 @@ impl Agent {
             noise: self.noise.state(),
             policy_noise: self.policy_noise.state(),
             state_norm: self.state_norm.clone(),
+            entropy_temperature: self
+                .ac
+                .config()
+                .entropy_target
+                .map(|_| self.ac.temperature()),
         }
     }
 
@@ -421,6 +426,11 @@ impl Agent {
         self.ac.set_return_norm(s.return_norm);
         self.noise = Noise::from_state(&s.noise);
         self.policy_noise = Noise::from_state(&s.policy_noise);
+        // a tuned temperature goes on from the checkpoint; a run that turns a target on at a
+        // resume starts it at `entropy`, one that turns it off goes back to `entropy`
+        if let (Some(t), Some(_)) = (s.entropy_temperature, self.ac.config().entropy_target) {
+            self.ac.set_temperature(t)?;
+        }
         self.set_state_norm(s.state_norm)
     }
 }
@@ -439,4 +449,7 @@ pub struct AgentState {
     /// The state normaliser (absent before the first update, or when disabled).
     #[serde(default)]
     pub state_norm: Option<StateNorm>,
+    /// The actor's tuned entropy temperature (absent without `actor_critic.entropy_target`).
+    #[serde(default)]
+    pub entropy_temperature: Option<f64>,
 }

@@ -203,3 +203,105 @@ fn bad_inputs_are_errors() {
     let wrong = Tensor::zeros((2, 4), DType::F32, &Device::Cpu).unwrap();
     assert!(ac.act(&wrong, None, &mut Noise::new(0), true).is_err());
 }
+
+/// Mean imagined entropy per action dimension over the last `tail` of `updates` updates on the
+/// toy problem, and the temperature after each update.
+fn entropy_run(c: ActorCriticConfig, updates: usize, tail: usize) -> (f64, Vec<f64>) {
+    let dev = Device::Cpu;
+    let mut ac = ActorCritic::new(c, 1, 1, 7).unwrap();
+    let mut noise = Noise::new(1);
+    let (mut late, mut temps) = (0.0, vec![]);
+    for i in 0..updates {
+        let s0 = ((noise.rand((64, 1), DType::F32, &dev).unwrap() * 2.0).unwrap() - 1.0).unwrap();
+        let goal = Tensor::zeros((64, 1), DType::F32, &dev).unwrap();
+        let before = ac.temperature();
+        let m = ac
+            .update(&rollout(&ac, &s0, &goal, None, &mut noise))
+            .unwrap();
+        if let Some(target) = ac.config().entropy_target {
+            // the dual step, to the last bit the f64 arithmetic gives
+            let want = (before.ln() - ac.config().entropy_lr * (m["imag_entropy"] - target))
+                .exp()
+                .clamp(ac.config().entropy_min, ac.config().entropy_max);
+            assert_eq!(ac.temperature(), want, "update {i}");
+        } else {
+            assert_eq!(ac.temperature(), before);
+        }
+        assert_eq!(m["entropy_temperature"], ac.temperature());
+        if i >= updates - tail {
+            late += m["imag_entropy"] / tail as f64;
+        }
+        temps.push(ac.temperature());
+    }
+    (late, temps)
+}
+
+#[test]
+fn a_tuned_temperature_holds_the_actor_at_its_target_entropy() {
+    let fixed = ActorCriticConfig {
+        entropy: 1e-3,
+        ..cfg(0)
+    };
+    let tuned = |target: f64| ActorCriticConfig {
+        entropy_target: Some(target),
+        entropy_lr: 0.05,
+        ..fixed.clone()
+    };
+    // the toy's returns want a deterministic actor: with a small fixed bonus the entropy falls
+    // towards the floor σ = min_std gives (about −0.88 nats)
+    let (free, _) = entropy_run(fixed.clone(), 300, 50);
+    // a target above that holds it there, a target below lets it fall as far as it goes
+    let (held, temps) = entropy_run(tuned(0.0), 300, 50);
+    let (low, low_temps) = entropy_run(tuned(-3.0), 300, 50);
+    eprintln!(
+        "late entropy: fixed {free:.3}, target 0 {held:.3} (temperature {:.4}), target −3 {low:.3}",
+        temps.last().unwrap()
+    );
+    assert!(free < -0.5, "fixed bonus: late entropy {free}");
+    assert!(held.abs() < 0.3, "target 0: late entropy {held}");
+    assert!(
+        temps.last().unwrap() > &1e-3,
+        "target 0: temperature rose {temps:?}"
+    );
+    assert!(low < -0.5, "target −3: late entropy {low}");
+    assert!(
+        low_temps.windows(2).all(|w| w[1] <= w[0]),
+        "target −3 is never reached, so the temperature only falls"
+    );
+}
+
+#[test]
+fn a_tuned_temperature_is_validated_and_resumes() {
+    let tuned = ActorCriticConfig {
+        entropy_target: Some(-0.5),
+        ..cfg(0)
+    };
+    for bad in [
+        ActorCriticConfig {
+            entropy_target: Some(f64::NAN),
+            ..tuned.clone()
+        },
+        ActorCriticConfig {
+            entropy_lr: -1.0,
+            ..tuned.clone()
+        },
+        ActorCriticConfig {
+            entropy_min: 0.0,
+            ..tuned.clone()
+        },
+        ActorCriticConfig {
+            entropy: 2.0,
+            ..tuned.clone()
+        },
+    ] {
+        assert!(ActorCritic::new(bad, 1, 1, 0).is_err());
+    }
+    // without a target nothing is tuned, so nothing may be set
+    let mut plain = ActorCritic::new(cfg(0), 1, 1, 0).unwrap();
+    assert!(plain.set_temperature(0.1).is_err());
+    assert_eq!(plain.temperature(), cfg(0).entropy);
+    let mut ac = ActorCritic::new(tuned, 1, 1, 0).unwrap();
+    assert!(ac.set_temperature(0.0).is_err() && ac.set_temperature(f64::INFINITY).is_err());
+    ac.set_temperature(0.25).unwrap();
+    assert_eq!(ac.temperature(), 0.25);
+}

@@ -66,6 +66,31 @@ fn resume_continues_exactly() {
     let _ = std::fs::remove_dir_all(&b);
 }
 
+/// A run whose entropy temperature is tuned (`actor_critic.entropy_target`) resumes with the
+/// temperature it had: N + resume + N equals 2N bit for bit.
+#[test]
+fn a_tuned_entropy_temperature_resumes_exactly() {
+    let (a, b) = (tmp("temperature-a"), tmp("temperature-b"));
+    let cfg = |steps| {
+        let mut c = tiny("native/reacher", Preset::Dreamer, steps);
+        c.prefill = 100;
+        c.agent.actor_critic.entropy_target = Some(-0.5);
+        c.agent.actor_critic.entropy_lr = 0.1;
+        c
+    };
+    let mut t = Trainer::open(&b, cfg(300)).unwrap().quiet();
+    t.run().unwrap();
+    let want = t.weights().unwrap();
+    let mut t = Trainer::open(&a, cfg(200)).unwrap().quiet();
+    t.run().unwrap();
+    drop(t);
+    let mut t = Trainer::open(&a, cfg(300)).unwrap().quiet();
+    t.run().unwrap();
+    assert_same_weights(&want, &t.weights().unwrap());
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}
+
 #[test]
 fn evaluation_in_any_policy_mode_leaves_training_as_it_was() {
     use girl::episode::PolicyMode;

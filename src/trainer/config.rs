@@ -29,11 +29,12 @@ const FIXED_BY_FLAGS: [(&str, &str); 7] = [
 
 /// The settings a resumed run may change (`girl train` on an existing run directory with other
 /// flags or `--set`s): the length of the run, evaluation and checkpoint cadence, logging, and
-/// the optimisers' learning rates, gradient clips and the entropy bonus, which act from the next
+/// the optimisers' learning rates, gradient clips and the entropy bonus (its weight, target and
+/// the target's bounds and step), which act from the next
 /// update on, the device, and the Python bridge's per-call deadline. Everything else (shapes, the env, seeds, the replay, the trust region, the loss)
 /// would silently make another run out of the saved one, so it is refused with the list of
 /// differences.
-pub const RESUME_SAFE: [&str; 14] = [
+pub const RESUME_SAFE: [&str; 18] = [
     "steps",
     "device",
     "env_options.bridge_timeout_s",
@@ -48,6 +49,10 @@ pub const RESUME_SAFE: [&str; 14] = [
     "agent.actor_critic.critic_lr",
     "agent.actor_critic.grad_clip",
     "agent.actor_critic.entropy",
+    "agent.actor_critic.entropy_target",
+    "agent.actor_critic.entropy_lr",
+    "agent.actor_critic.entropy_min",
+    "agent.actor_critic.entropy_max",
 ];
 
 /// Everything a run is: saved as `config.json` in its directory.
