@@ -76,10 +76,17 @@ impl Trainer {
     /// actions (`Random`, the floor), on the same held-out episode seeds. Training's random
     /// streams and the actor's state are left as they were.
     pub fn evaluate_with(&mut self, episodes: usize, policy: PolicyMode) -> Result<Metrics> {
+        self.set_aside(|t| t.evaluate_inner(episodes, policy))
+    }
+
+    /// Runs `f` on held-out episodes and puts training's acting state (its random streams and
+    /// the actor's power-iteration vector, [`crate::agent::ActingStreams`]) back as it was
+    /// before, whether `f` succeeded or not.
+    fn set_aside<T>(&mut self, f: impl FnOnce(&mut Self) -> Result<T>) -> Result<T> {
         let saved = self.agent.streams()?;
-        let m = self.evaluate_inner(episodes, policy);
+        let out = f(self);
         self.agent.restore_streams(&saved)?;
-        m
+        out
     }
 
     fn evaluate_inner(&mut self, episodes: usize, policy: PolicyMode) -> Result<Metrics> {
@@ -167,10 +174,9 @@ impl Trainer {
             )
             .into());
         }
-        let saved = self.agent.streams()?;
-        let out = (|| {
-            let (held, outcome) = self.held_out_episode(task, episode, PolicyMode::Greedy)?;
-            let preds = self
+        self.set_aside(|t| {
+            let (held, outcome) = t.held_out_episode(task, episode, PolicyMode::Greedy)?;
+            let preds = t
                 .agent
                 .replay_open_loop(&held, task, horizon, groundings)?
                 .ok_or_else(|| {
@@ -180,9 +186,7 @@ impl Trainer {
                     )
                 })?;
             Ok((preds, outcome.ret))
-        })();
-        self.agent.restore_streams(&saved)?;
-        out
+        })
     }
 
     /// DFM on `episodes` held-out episodes per task, at every horizon in `horizons` (each
@@ -202,14 +206,13 @@ impl Trainer {
             )
             .into());
         }
-        let saved = self.agent.streams()?;
-        let out = (|| {
+        self.set_aside(|t| {
             let mut sums: BTreeMap<usize, (f64, f64)> = BTreeMap::new();
-            for task in 0..self.envs.len() {
+            for task in 0..t.envs.len() {
                 for ep in 0..episodes {
                     let (held, _) =
-                        self.held_out_episode(task, task * episodes + ep, PolicyMode::Greedy)?;
-                    let Some(d) = self.agent.replay_dfm(&held, task, longest)? else {
+                        t.held_out_episode(task, task * episodes + ep, PolicyMode::Greedy)?;
+                    let Some(d) = t.agent.replay_dfm(&held, task, longest)? else {
                         continue;
                     };
                     for &l in horizons {
@@ -225,9 +228,7 @@ impl Trainer {
                 }
             }
             Ok(sums.into_iter().map(|(l, (s, n))| (l, s / n)).collect())
-        })();
-        self.agent.restore_streams(&saved)?;
-        out
+        })
     }
 }
 
