@@ -23,6 +23,23 @@ mod nets;
 
 use nets::Mlp;
 
+/// How the actor's gradient reaches it from the imagined returns.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActorGrad {
+    /// Back-propagates the normalised λ-returns through the imagined rollout to the actions
+    /// (dynamics backprop, Dreamer's and DreamerV2's for continuous actions; the paper's).
+    #[default]
+    Dynamics,
+    /// The score-function (REINFORCE) estimator of DreamerV3's actor loss,
+    /// `−sg((R_λ − v)/S) · ln π(sg a | sg s) − α·H`: the advantage of each imagined action
+    /// over the critic's value, normalised by the return scale, weights its log-probability on
+    /// the detached states; the entropy estimate stays reparameterised. No gradient flows
+    /// through the world model, so a sparse reward whose head is flat away from the goal still
+    /// credits the actions of the trajectories that reach it.
+    Reinforce,
+}
+
 /// Settings of the actor–critic.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -41,6 +58,8 @@ pub struct ActorCriticConfig {
     pub gamma: f64,
     /// λ of the λ-returns (0.95).
     pub lambda: f64,
+    /// The actor's gradient estimator (dynamics backprop).
+    pub actor_grad: ActorGrad,
     /// Entropy bonus weight η (3·10⁻⁴, DreamerV3's); with an [`entropy_target`] the
     /// temperature's starting value.
     ///
@@ -92,6 +111,7 @@ impl ActorCriticConfig {
             grad_clip: 100.0,
             gamma: 0.995,
             lambda: 0.95,
+            actor_grad: ActorGrad::Dynamics,
             entropy: 3e-4,
             entropy_target: None,
             entropy_lr: 1e-2,
@@ -191,6 +211,10 @@ pub struct Trajectory {
     pub continues: Tensor,
     /// Entropy estimates of the actions taken in `s_0 … s_{H−1}` `[H, N]`.
     pub entropies: Tensor,
+    /// The standard-normal draws `ε` `[H, N, A]` behind those actions (`a = tanh(μ + σ·ε)`,
+    /// [`ActorCritic::act_sample`]); needed by [`ActorGrad::Reinforce`], which rebuilds each
+    /// action's log-probability on the detached states.
+    pub eps: Option<Tensor>,
     /// Task one-hots `[N, tasks]` in multi-task runs.
     pub tasks: Option<Tensor>,
 }
@@ -333,26 +357,70 @@ impl ActorCritic {
         noise: &mut Noise,
         sample: bool,
     ) -> Result<(Tensor, Tensor)> {
+        if sample {
+            let (a, ent, _) = self.act_sample(feats, task, noise)?;
+            return Ok((a, ent));
+        }
         self.check_feats(feats)?;
-        let out = self.actor.forward(feats, task, sample)?;
+        let (mean, _) = self.policy(feats, task, false)?;
+        let n = feats.dims()[..feats.rank() - 1].to_vec();
+        Ok((mean.tanh()?, Tensor::zeros(n, DType::F32, feats.device())?))
+    }
+
+    /// A tanh-squashed Gaussian sample for features `[N, F]`: the action, its entropy estimate
+    /// `−ln π(a)` `[N]` (reparameterised: in the graph through `μ` and `σ`) and the draw `ε`
+    /// `[N, A]` it came from.
+    pub fn act_sample(
+        &self,
+        feats: &Tensor,
+        task: Option<&Tensor>,
+        noise: &mut Noise,
+    ) -> Result<(Tensor, Tensor, Tensor)> {
+        self.check_feats(feats)?;
+        let (mean, std) = self.policy(feats, task, true)?;
+        let eps = noise.randn(mean.shape(), DType::F32, mean.device())?;
+        let u = (&mean + (&std * &eps)?)?;
+        let action = u.tanh()?;
+        let log_pi = tanh_gaussian_log_prob(&eps.sqr()?, &std, &action)?;
+        Ok((action, log_pi.neg()?, eps))
+    }
+
+    /// The actor's Gaussian `(μ, σ)` before the tanh, `[..., A]` each.
+    fn policy(
+        &self,
+        feats: &Tensor,
+        task: Option<&Tensor>,
+        train: bool,
+    ) -> Result<(Tensor, Tensor)> {
+        let out = self.actor.forward(feats, task, train)?;
         let a = self.action_dim;
         let mean = out.narrow(D::Minus1, 0, a)?;
         let raw = out.narrow(D::Minus1, a, a)?;
         let std = ((candle_nn::ops::sigmoid(&(raw + 2.0)?)?
             * (self.cfg.max_std - self.cfg.min_std))?
             + self.cfg.min_std)?;
-        if !sample {
-            let n = feats.dims()[..feats.rank() - 1].to_vec();
-            return Ok((mean.tanh()?, Tensor::zeros(n, DType::F32, feats.device())?));
-        }
-        let eps = noise.randn(mean.shape(), DType::F32, mean.device())?;
-        let u = (&mean + (&std * &eps)?)?;
+        Ok((mean, std))
+    }
+
+    /// DreamerV3's actor objective on the detached states `s_0 … s_{H−1}` `[H, N, F]`:
+    /// `sg(adv) · ln π(sg a) + α·H`, `[H, N]`, with `a = tanh(μ + σ·ε)` rebuilt from the
+    /// trajectory's draws (the same action imagination took, up to the power iteration's step).
+    fn reinforce_objective(
+        &self,
+        states: &Tensor,
+        tasks: Option<&Tensor>,
+        eps: &Tensor,
+        advantage: &Tensor,
+    ) -> Result<Tensor> {
+        let (mean, std) = self.policy(states, tasks, false)?;
+        let u = (&mean + (&std * eps)?)?;
         let action = u.tanh()?;
-        // ln π(a) = ln N(u; μ, σ) − Σ ln(1 − tanh²u)
-        let log_n = ((eps.sqr()? * -0.5)? - std.log()?)? - 0.5 * (2.0 * std::f64::consts::PI).ln();
-        let log_jac = ((action.sqr()?.neg()? + 1.0)? + 1e-6)?.log()?;
-        let log_pi = (log_n? - log_jac)?.sum(D::Minus1)?;
-        Ok((action, log_pi.neg()?))
+        // the score function: ln π at the detached pre-tanh sample, gradients through μ and σ
+        let z = ((u.detach() - &mean)? / &std)?;
+        let log_pi = tanh_gaussian_log_prob(&z.sqr()?, &std, &action.detach())?;
+        // the entropy estimate, reparameterised as in `act_sample`
+        let entropy = tanh_gaussian_log_prob(&eps.sqr()?, &std, &action)?.neg()?;
+        Ok(((advantage.detach() * log_pi)? + (entropy * self.temperature)?)?)
     }
 
     /// One actor and one critic update on an imagined trajectory; returns the metrics.
@@ -389,9 +457,23 @@ impl ActorCritic {
         let weights = cumprod0(&weights)?;
         let scale = self.norm.update(&returns)?;
 
-        // actor: maximise normalised returns (+ entropy), gradients through the imagined rollout
-        // the entropy estimates stay in the graph: the bonus must reach the actor
-        let objective = ((&returns / scale)? + (&traj.entropies * self.temperature)?)?;
+        let objective = match self.cfg.actor_grad {
+            // maximise normalised returns (+ entropy), gradients through the imagined rollout;
+            // the entropy estimates stay in the graph: the bonus must reach the actor
+            ActorGrad::Dynamics => ((&returns / scale)? + (&traj.entropies * self.temperature)?)?,
+            ActorGrad::Reinforce => {
+                let eps = traj.eps.as_ref().ok_or_else(|| {
+                    TraitsError::invalid(
+                        "trajectory",
+                        "actor_grad = reinforce needs the actions' draws (Trajectory::eps)",
+                    )
+                })?;
+                let states = feats.detach().narrow(0, 0, h)?;
+                let task_h = tasks.as_ref().map(|t| t.narrow(0, 0, h)).transpose()?;
+                let advantage = ((&returns - values.narrow(0, 0, h)?)? / scale)?;
+                self.reinforce_objective(&states, task_h.as_ref(), eps, &advantage)?
+            }
+        };
         let actor_loss = (objective * &weights)?.mean_all()?.neg()?;
         let mut actor_grads = actor_loss.backward()?;
         let actor_vars = self.actor_opt.vars();
@@ -547,6 +629,14 @@ impl ActorCritic {
         self.temperature = t;
         Ok(())
     }
+}
+
+/// `ln π(a)` of a tanh-squashed Gaussian summed over the last dim, from the squared standardised
+/// pre-tanh sample `z²`, the std and the action: `ln N(u; μ, σ) − Σ ln(1 − tanh²u)`.
+fn tanh_gaussian_log_prob(z2: &Tensor, std: &Tensor, action: &Tensor) -> Result<Tensor> {
+    let log_n = ((z2 * -0.5)? - std.log()?)? - 0.5 * (2.0 * std::f64::consts::PI).ln();
+    let log_jac = ((action.sqr()?.neg()? + 1.0)? + 1e-6)?.log()?;
+    Ok((log_n? - log_jac)?.sum(D::Minus1)?)
 }
 
 /// Cumulative product along dim 0.

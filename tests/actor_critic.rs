@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 
 use candle_core::{DType, Device, Tensor};
-use girl::actor_critic::{ActorCritic, ActorCriticConfig, Trajectory};
+use girl::actor_critic::{ActorCritic, ActorCriticConfig, ActorGrad, Trajectory};
 use girl_traits::Noise;
 
 const H: usize = 5;
@@ -18,9 +18,10 @@ fn rollout(
     noise: &mut Noise,
 ) -> Trajectory {
     let mut s = s0.clone();
-    let (mut feats, mut rewards, mut ents) = (vec![s.clone()], vec![], vec![]);
+    let (mut feats, mut rewards, mut ents, mut draws) = (vec![s.clone()], vec![], vec![], vec![]);
     for _ in 0..H {
-        let (a, ent) = ac.act(&s, tasks, noise, true).unwrap();
+        let (a, ent, eps) = ac.act_sample(&s, tasks, noise).unwrap();
+        draws.push(eps);
         s = (&s + a).unwrap();
         rewards.push(
             (&s - goal)
@@ -41,6 +42,7 @@ fn rollout(
         continues: rewards.ones_like().unwrap(),
         rewards,
         entropies: Tensor::stack(&ents, 0).unwrap(),
+        eps: Some(Tensor::stack(&draws, 0).unwrap()),
         tasks: tasks.cloned(),
     }
 }
@@ -305,3 +307,38 @@ fn a_tuned_temperature_is_validated_and_resumes() {
     ac.set_temperature(0.25).unwrap();
     assert_eq!(ac.temperature(), 0.25);
 }
+
+/// The score-function estimator learns the toy problem without any gradient through its
+/// dynamics, and refuses a trajectory without the actions' draws.
+#[test]
+fn the_reinforce_actor_learns_without_the_dynamics_gradient() {
+    let dev = Device::Cpu;
+    let c = ActorCriticConfig {
+        actor_grad: ActorGrad::Reinforce,
+        ..cfg(0)
+    };
+    let mut ac = ActorCritic::new(c, 1, 1, 7).unwrap();
+    let mut noise = Noise::new(1);
+    let test_s = Tensor::new(&[[-0.8f32], [-0.4], [0.0], [0.4], [0.8]], &dev).unwrap();
+    let zero = Tensor::zeros((5, 1), DType::F32, &dev).unwrap();
+    let before = greedy_cost(&ac, &test_s, &zero, None);
+    for _ in 0..UPDATES_REINFORCE {
+        let s0 = ((noise.rand((64, 1), DType::F32, &dev).unwrap() * 2.0).unwrap() - 1.0).unwrap();
+        let goal = Tensor::zeros((64, 1), DType::F32, &dev).unwrap();
+        // the rollout detached: only the score function can teach the actor
+        let mut traj = rollout(&ac, &s0, &goal, None, &mut noise);
+        traj.feats = traj.feats.detach();
+        traj.rewards = traj.rewards.detach();
+        ac.update(&traj).unwrap();
+    }
+    let after = greedy_cost(&ac, &test_s, &zero, None);
+    eprintln!("reinforce: greedy cost {before:.4} → {after:.4}");
+    assert!(after < before / 4.0, "cost before {before}, after {after}");
+    let s0 = Tensor::new(&[[0.3f32], [-0.6]], &dev).unwrap();
+    let goal = Tensor::zeros((2, 1), DType::F32, &dev).unwrap();
+    let mut traj = rollout(&ac, &s0, &goal, None, &mut noise);
+    traj.eps = None;
+    assert!(ac.update(&traj).is_err());
+}
+
+const UPDATES_REINFORCE: usize = 400;

@@ -164,7 +164,7 @@ impl Agent {
             None => None,
         };
         let h = self.cfg.horizon;
-        let mut entropies = Vec::with_capacity(h);
+        let (mut entropies, mut draws) = (Vec::with_capacity(h), Vec::with_capacity(h));
         let (ac, pnoise) = (&self.ac, &mut self.policy_noise);
         // the actor's gradients flow through the dynamics to its actions, never into the
         // world model's weights (only the actor is stepped): a detached view skips their
@@ -175,10 +175,11 @@ impl Agent {
             wm.task_of.as_deref(),
             h,
             |feat| {
-                let (a, ent) = ac
-                    .act(feat, onehot.as_ref(), pnoise, true)
+                let (a, ent, eps) = ac
+                    .act_sample(feat, onehot.as_ref(), pnoise)
                     .map_err(|e| girl_rssm::Error::from(TraitsError::external("actor", e)))?;
                 entropies.push(ent);
+                draws.push(eps);
                 Ok(a)
             },
             &mut self.noise,
@@ -199,6 +200,7 @@ impl Agent {
             rewards,
             continues: cont,
             entropies: Tensor::stack(&entropies, 0)?,
+            eps: Some(Tensor::stack(&draws, 0)?),
             tasks: onehot,
         };
         Ok((traj, bonus))
