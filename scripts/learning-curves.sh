@@ -11,6 +11,8 @@
 #   bash scripts/learning-curves.sh --report   # curves/ and the tables, now
 #   bash scripts/learning-curves.sh --stop     # SIGTERM: each run checkpoints at its episode end
 #   bash scripts/learning-curves.sh --restore  # only the restore of SNAPSHOT into OUT (below)
+#   bash scripts/learning-curves.sh --final-evals  # each finished run's final policy on
+#                                              # FINAL_EPISODES (100) held-out episodes (below)
 #   bash scripts/learning-curves.sh --save     # the report, then the finished runs' small files,
 #                                              # the unfinished ones packed, and curves/ into
 #                                              # SNAPSHOT, to commit (after --stop: a run that
@@ -24,6 +26,14 @@
 # first restores every finished run of SNAPSHOT that OUT lacks, then every packed run whose
 # checkpoint is newer than OUT's. A SAC run is not packed (its replay file is the full 10⁶-row
 # buffer, 170 MB): an unfinished one starts over.
+#
+# A 10-episode evaluation is the protocol, but on a sparse task it measures little (on
+# finger-turn_hard an episode scores about 0 or about 1000, so its mean moves by about 100 with
+# one more solved start). `--final-evals` plays each finished run's final policy on the first
+# FINAL_EPISODES held-out episode seeds (the first 10 are the protocol's): `girl eval
+# --episodes N` on a GIRL or Dreamer run's last checkpoint, scripts/sac_eval.py on a SAC run's
+# sac.zip, into the run's final-eval.json (`girl eval`'s layout), which `--save` keeps with the
+# small files. A run without its checkpoint (restored from SNAPSHOT's small files) is skipped.
 #
 # Needs the venv with SAC: bash scripts/setup-python.sh --with-sac. SEEDS (3), STEPS (100000),
 # OUT (runs/learning_curves) and ARGS (more flags for the example) shape the suite; the same
@@ -83,6 +93,27 @@ case "${1:-}" in
     restore
     exit 0
     ;;
+--final-evals)
+    episodes=${FINAL_EPISODES:-100}
+    cargo build --release --features gymnasium --bin girl
+    while IFS= read -r res; do
+        run=$(dirname "$res")
+        [ -f "$run/final-eval.json" ] && continue
+        if [ -f "$run/checkpoints/LATEST" ]; then
+            cmd=(target/release/girl eval --run-dir "$run" --episodes "$episodes")
+        elif [ -f "$run/sac.zip" ]; then
+            cmd=("$VIRTUAL_ENV/bin/python" scripts/sac_eval.py --run "$run" --episodes "$episodes")
+        else
+            echo "skipped ${run#"$OUT"/}: no checkpoint" >&2
+            continue
+        fi
+        "${cmd[@]}" >"$run/final-eval.json.tmp" 2>"$run/final-eval.log" \
+            || { echo "${run#"$OUT"/}: the evaluation failed, see $run/final-eval.log" >&2; exit 1; }
+        mv "$run/final-eval.json.tmp" "$run/final-eval.json"
+        echo "${run#"$OUT"/}: $(grep -o '"eval_return": [-0-9.e]*' "$run/final-eval.json") over $episodes episodes"
+    done < <(find "$OUT/runs" "$OUT/peers" -name result.json 2>/dev/null | sort)
+    exit 0
+    ;;
 --report | --save)
     [ -x "$exe" ] || { echo "no $exe: start the suite first" >&2; exit 1; }
     "$exe" "${args[@]}" --report-only
@@ -93,7 +124,7 @@ case "${1:-}" in
         run=$(dirname "$res")
         dst="$SNAPSHOT/${run#"$OUT"/}"
         mkdir -p "$dst"
-        for f in result.json metrics.jsonl config.json curve.json; do
+        for f in result.json metrics.jsonl config.json curve.json final-eval.json; do
             [ -f "$run/$f" ] && cp "$run/$f" "$dst/$f"
         done
         n=$((n + 1))
@@ -123,7 +154,7 @@ case "${1:-}" in
     ;;
 "") ;;
 *)
-    echo "usage: learning-curves.sh [--report | --save | --stop | --restore]" >&2
+    echo "usage: learning-curves.sh [--report | --save | --stop | --restore | --final-evals]" >&2
     exit 2
     ;;
 esac
