@@ -32,8 +32,8 @@
 # one more solved start). `--final-evals` plays each finished run's final policy on the first
 # FINAL_EPISODES held-out episode seeds (the first 10 are the protocol's): `girl eval
 # --episodes N` on a GIRL or Dreamer run's last checkpoint, scripts/sac_eval.py on a SAC run's
-# sac.zip, into the run's final-eval.json (`girl eval`'s layout), which `--save` keeps with the
-# small files. A run without its checkpoint (restored from SNAPSHOT's small files) is skipped.
+# sac.zip, into the run's final-eval.json (`girl eval`'s layout); `--save` does it first, keeps
+# the file with the small files, and the report's table adds a section on them. A run without its checkpoint (restored from SNAPSHOT's small files) is skipped.
 #
 # Needs the venv with SAC: bash scripts/setup-python.sh --with-sac. SEEDS (3), STEPS (100000),
 # OUT (runs/learning_curves) and ARGS (more flags for the example) shape the suite; the same
@@ -84,16 +84,7 @@ restore() {
     fi
 }
 
-case "${1:-}" in
---stop)
-    pkill -TERM -f "$exe" && echo "asked the suite's processes to stop" || echo "none running"
-    exit 0
-    ;;
---restore)
-    restore
-    exit 0
-    ;;
---final-evals)
+final_evals() {
     episodes=${FINAL_EPISODES:-100}
     cargo build --release --features gymnasium --bin girl
     while IFS= read -r res; do
@@ -107,15 +98,33 @@ case "${1:-}" in
             echo "skipped ${run#"$OUT"/}: no checkpoint" >&2
             continue
         fi
-        "${cmd[@]}" >"$run/final-eval.json.tmp" 2>"$run/final-eval.log" \
-            || { echo "${run#"$OUT"/}: the evaluation failed, see $run/final-eval.log" >&2; exit 1; }
+        # a failed evaluation is reported and skipped: it must not stop a --save
+        if ! "${cmd[@]}" >"$run/final-eval.json.tmp" 2>"$run/final-eval.log"; then
+            rm -f "$run/final-eval.json.tmp"
+            echo "${run#"$OUT"/}: the evaluation failed, see $run/final-eval.log" >&2
+            continue
+        fi
         mv "$run/final-eval.json.tmp" "$run/final-eval.json"
         echo "${run#"$OUT"/}: $(grep -o '"eval_return": [-0-9.e]*' "$run/final-eval.json") over $episodes episodes"
     done < <(find "$OUT/runs" "$OUT/peers" -name result.json 2>/dev/null | sort)
+}
+
+case "${1:-}" in
+--stop)
+    pkill -TERM -f "$exe" && echo "asked the suite's processes to stop" || echo "none running"
+    exit 0
+    ;;
+--restore)
+    restore
+    exit 0
+    ;;
+--final-evals)
+    final_evals
     exit 0
     ;;
 --report | --save)
     [ -x "$exe" ] || { echo "no $exe: start the suite first" >&2; exit 1; }
+    if [ "$1" = --save ]; then final_evals; fi
     "$exe" "${args[@]}" --report-only
     [ "$1" = --save ] || exit 0
     # each finished run's small files, then the curves (replaced as a whole)

@@ -90,6 +90,28 @@ fn learning_curves_gather_every_run_and_a_peer_into_curves_tables_and_scores() {
             std::fs::write(dir.join("result.json"), v.to_string()).unwrap();
         }
     }
+    // final policies over more episodes (`learning-curves.sh --final-evals`): both Dreamer
+    // seeds, NoGround's seed 0 and both SAC runs, of which only the finished one counts
+    let final_eval = |dir: PathBuf, episodes: usize, mean: f64| {
+        let mut v = serde_json::json!({"eval_return": mean, "return_task0": mean});
+        for e in 0..episodes {
+            v[format!("return_task0_ep{e}")] = serde_json::json!(mean);
+        }
+        std::fs::write(dir.join("final-eval.json"), v.to_string()).unwrap();
+    };
+    for cell in spec.cells() {
+        if cell.method == Preset::Dreamer || cell.seed == 0 {
+            let mean = if cell.method == Preset::Dreamer {
+                -30.0 - cell.seed as f64
+            } else {
+                -20.0
+            };
+            final_eval(spec.run_dir(&out, &cell), 20, mean);
+        }
+    }
+    for seed in [0, 1] {
+        final_eval(peer_dir(&out, "SAC", "native/reacher", seed), 20, -10.0);
+    }
     let opts = CurveOptions {
         eval_every: 100,
         peers: vec!["SAC".into()],
@@ -112,6 +134,17 @@ fn learning_curves_gather_every_run_and_a_peer_into_curves_tables_and_scores() {
         if r.method != "SAC" {
             assert!(r.finished && r.env_steps == 300 && r.wall_s > 0.0, "{r:?}");
         }
+        let want = match (r.method.as_str(), r.seed) {
+            ("Dreamer", s) => Some(-30.0 - s as f64),
+            ("GIRL-NoGround", 0) => Some(-20.0),
+            ("SAC", 0) => Some(-10.0),
+            _ => None,
+        };
+        assert_eq!(
+            r.final_eval.map(|f| (f.episodes, f.mean)),
+            want.map(|m| (20, m)),
+            "{r:?}"
+        );
     }
     // a published CSV for the task: drawn as points, listed in the table
     let csv = out.join("published.csv");
@@ -168,6 +201,36 @@ fn learning_curves_gather_every_run_and_a_peer_into_curves_tables_and_scores() {
     assert!(
         table.contains("| SAC | native/reacher | 1 | 200 / 300 | no |"),
         "{table}"
+    );
+    // the final policies: means over the seeds that have one, PI per task and over tasks
+    assert!(
+        table.contains("## Final policies over 20 held-out episodes"),
+        "{table}"
+    );
+    assert!(
+        table.contains("| native/reacher | -20.0 [-20.0, -20.0] (1) | -30.5 ["),
+        "{table}"
+    );
+    assert!(table.contains("| -10.0 [-10.0, -10.0] (1) |"), "{table}");
+    // NoGround's one seed is above both Dreamer seeds and below SAC's
+    assert!(
+        table.contains("| Dreamer | all | 1.00 [1.00, 1.00] | too few seeds |"),
+        "{table}"
+    );
+    assert!(
+        table.contains("| SAC | all | 0.00 [0.00, 0.00] | too few seeds |"),
+        "{table}"
+    );
+    // a broken final-eval.json is an error that names it, not a panic or a silent skip
+    let broken = spec.run_dir(&out, &spec.cells()[0]).join("final-eval.json");
+    std::fs::write(&broken, "{\"eval_return\": 1.0").unwrap();
+    let err = collect(&opts, &spec, &out).unwrap_err();
+    assert!(format!("{err:#}").contains("final-eval.json"), "{err:#}");
+    std::fs::write(&broken, "{\"eval_return\": 1.0}").unwrap();
+    let err = collect(&opts, &spec, &out).unwrap_err();
+    assert!(
+        format!("{err:#}").contains("no per-episode returns"),
+        "{err:#}"
     );
     let scores = girl_eval::ScoreSet::from_path(dir.join("SCORES.json")).unwrap();
     assert_eq!(scores.get("Dreamer").unwrap().num_runs(), 2);

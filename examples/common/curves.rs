@@ -44,9 +44,54 @@ pub struct RunCurve {
     pub wall_s: f64,
     /// Whether the run finished (`result.json`).
     pub finished: bool,
+    /// The final policy's evaluation on more held-out episodes, where the run has one
+    /// (`final-eval.json`, from `bash scripts/learning-curves.sh --final-evals`).
+    pub final_eval: Option<FinalEval>,
     /// The learner's metrics of [`LEARNER_METRICS`] from the train lines: metric → bin start
     /// (a tenth of the evaluation interval) → the bin's mean (empty for peers).
     pub learner: BTreeMap<&'static str, BTreeMap<u64, f64>>,
+}
+
+/// A finished run's final policy on the first `episodes` held-out episode seeds of the
+/// protocol (`final-eval.json`: `girl eval`'s JSON, or `scripts/sac_eval.py`'s in the same
+/// layout).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FinalEval {
+    /// Episodes played (the `return_task0_ep<E>` entries).
+    pub episodes: usize,
+    /// Their mean return (`eval_return`).
+    pub mean: f64,
+}
+
+/// Reads `dir/final-eval.json` of a finished run: `None` where the run has none.
+///
+/// # Errors
+/// A file that is not JSON, or has no finite `eval_return` or no per-episode returns.
+pub fn read_final_eval(dir: &Path) -> Result<Option<FinalEval>> {
+    let p = dir.join("final-eval.json");
+    if !dir.join("result.json").exists() || !p.exists() {
+        return Ok(None);
+    }
+    let v: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(&p).with_context(|| format!("reading {}", p.display()))?,
+    )
+    .with_context(|| format!("parsing {}", p.display()))?;
+    let mean = v["eval_return"]
+        .as_f64()
+        .filter(|m| m.is_finite())
+        .with_context(|| format!("{}: no finite `eval_return`", p.display()))?;
+    let episodes = v.as_object().map_or(0, |o| {
+        o.keys()
+            .filter(|k| k.starts_with("return_task0_ep"))
+            .count()
+    });
+    if episodes == 0 {
+        bail!(
+            "{}: no per-episode returns (`return_task0_ep<E>`)",
+            p.display()
+        );
+    }
+    Ok(Some(FinalEval { episodes, mean }))
 }
 
 /// Where a peer's run lives.
@@ -92,6 +137,7 @@ pub fn collect(opts: &CurveOptions, spec: &GridSpec, out: &Path) -> Result<Vec<R
                     env_steps: v["env_steps"].as_u64().unwrap_or(0),
                     wall_s: v["wall_s"].as_f64().unwrap_or(0.0),
                     finished: dir.join("result.json").exists(),
+                    final_eval: read_final_eval(&dir)?,
                     learner: BTreeMap::new(),
                 });
             }
@@ -164,6 +210,7 @@ fn grid_curve(spec: &GridSpec, out: &Path, cell: &Cell, every: u64) -> Result<Op
         env_steps,
         wall_s: wall + last_wall,
         finished: dir.join("result.json").exists(),
+        final_eval: read_final_eval(&dir)?,
         learner: sums
             .into_iter()
             .map(|(k, bins)| {
@@ -583,6 +630,7 @@ pub fn write_curves(
         }
         let _ = writeln!(md);
     }
+    write_final_evals(&mut md, &boot, &mut next, spec, &methods, runs)?;
     files.push(put(
         "SCORES.json",
         &(serde_json::to_string_pretty(&scores.to_json())? + "\n"),
@@ -613,6 +661,119 @@ pub fn write_curves(
     files.extend(write_learner(spec, runs, &dir.join("learner"))?);
     print!("{md}");
     Ok(files)
+}
+
+/// The section on the finished runs' final policies over more episodes ([`FinalEval`]): per
+/// task each method's mean over the seeds that have one, with its interval over seeds, and
+/// P(first method > X) per task and over the tasks (on the seeds with one on every task).
+/// Nothing where no run has one.
+fn write_final_evals(
+    md: &mut String,
+    boot: &Bootstrap,
+    next: &mut impl FnMut() -> u64,
+    spec: &GridSpec,
+    methods: &[String],
+    runs: &[RunCurve],
+) -> Result<()> {
+    let mut finals = Table::new();
+    let mut episodes = std::collections::BTreeSet::new();
+    for r in runs {
+        if let Some(f) = r.final_eval {
+            episodes.insert(f.episodes);
+            finals
+                .entry(r.method.clone())
+                .or_default()
+                .entry(r.task.clone())
+                .or_default()
+                .entry(spec.steps)
+                .or_default()
+                .push((r.seed, f.mean));
+        }
+    }
+    if finals.is_empty() {
+        return Ok(());
+    }
+    let n: Vec<String> = episodes.iter().map(ToString::to_string).collect();
+    let _ = writeln!(
+        md,
+        "## Final policies over {} held-out episodes (`final-eval.json`)
+",
+        n.join(" / ")
+    );
+    let _ = writeln!(
+        md,
+        "Each finished run's last policy on the first held-out episode seeds of the protocol (the first {} are its last evaluation above): mean return over the seeds that have one, 95 % bootstrap interval over seeds, the seed count.\n",
+        spec.eval_episodes
+    );
+    let _ = writeln!(md, "| task | {} |", methods.join(" | "));
+    let _ = writeln!(md, "|---|{}", "---|".repeat(methods.len()));
+    let one = |m: &str, t: &str, norm: bool| -> Option<ScoreMatrix> {
+        let pts = finals.get(m)?.get(t)?.get(&spec.steps)?;
+        let mut pts = pts.clone();
+        pts.sort_by_key(|p| p.0);
+        let v = pts
+            .iter()
+            .map(|p| if norm { normalise(t, p.1) } else { p.1 })
+            .collect();
+        ScoreMatrix::new([(t.to_string(), v)]).ok()
+    };
+    for t in &spec.tasks {
+        let mut row = Vec::new();
+        for m in methods {
+            row.push(match one(m, t, false) {
+                Some(sm) => {
+                    let ci = boot.aggregates(&sm, &[Aggregate::Mean], next())?[0];
+                    format!("{} ({})", fmt_ci(&ci), sm.num_runs())
+                }
+                None => "–".into(),
+            });
+        }
+        let _ = writeln!(md, "| {t} | {} |", row.join(" | "));
+    }
+    let _ = writeln!(md);
+    let Some(first) = methods.first() else {
+        return Ok(());
+    };
+    let _ = writeln!(
+        md,
+        "P({first} > X) on the final policies; \"claim\" as above (lower end above 0.5, at least {MIN_CLAIM_SEEDS} seeds each).\n"
+    );
+    let _ = writeln!(md, "| X | tasks | PI | claim |");
+    let _ = writeln!(md, "|---|---|---|---|");
+    for other in methods.iter().skip(1) {
+        let mut rows = Vec::new();
+        for t in &spec.tasks {
+            if let (Some(a), Some(b)) = (one(first, t, true), one(other, t, true)) {
+                let enough = a.num_runs().min(b.num_runs()) >= MIN_CLAIM_SEEDS;
+                rows.push((t.clone(), boot.probability_of_improvement(&a, &b)?, enough));
+            }
+        }
+        if let (Some(a), Some(b)) = (
+            matrix_at(&finals, first, &spec.tasks, spec.steps, true),
+            matrix_at(&finals, other, &spec.tasks, spec.steps, true),
+        ) {
+            let enough = a.num_runs().min(b.num_runs()) >= MIN_CLAIM_SEEDS;
+            rows.push((
+                "all".into(),
+                boot.probability_of_improvement(&a, &b)?,
+                enough,
+            ));
+        }
+        for (t, ci, enough) in rows {
+            let claim = match (enough, ci.lo > 0.5) {
+                (false, _) => "too few seeds",
+                (true, true) => "yes",
+                (true, false) => "no",
+            };
+            let _ = writeln!(
+                md,
+                "| {other} | {t} | {:.2} [{:.2}, {:.2}] | {claim} |",
+                ci.point, ci.lo, ci.hi
+            );
+        }
+    }
+    let _ = writeln!(md);
+    Ok(())
 }
 
 /// The training metrics drawn per task in `curves/learner/` (the learner's side of a curve):
