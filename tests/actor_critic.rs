@@ -308,6 +308,9 @@ fn a_tuned_temperature_is_validated_and_resumes() {
     assert_eq!(ac.temperature(), 0.25);
 }
 
+/// Actor–critic updates of the score-function test.
+const UPDATES_REINFORCE: usize = 400;
+
 /// The score-function estimator learns the toy problem without any gradient through its
 /// dynamics, and refuses a trajectory without the actions' draws.
 #[test]
@@ -340,5 +343,3 @@ fn the_reinforce_actor_learns_without_the_dynamics_gradient() {
     traj.eps = None;
     assert!(ac.update(&traj).is_err());
 }
-
-const UPDATES_REINFORCE: usize = 400;

@@ -91,6 +91,47 @@ fn a_tuned_entropy_temperature_resumes_exactly() {
     let _ = std::fs::remove_dir_all(&b);
 }
 
+/// An agent with the score-function actor (`actor_critic.actor_grad = "reinforce"`, whose
+/// imagination records no graph) trains, its actor moves with it, and it resumes exactly.
+#[test]
+fn a_reinforce_actor_trains_in_the_agent_and_resumes_exactly() {
+    use girl::actor_critic::ActorGrad;
+    let (a, b, c) = (tmp("reinforce-a"), tmp("reinforce-b"), tmp("reinforce-c"));
+    let cfg = |steps, grad| {
+        let mut c = tiny("native/reacher", Preset::Dreamer, steps);
+        c.prefill = 100;
+        c.agent.actor_critic.actor_grad = grad;
+        c
+    };
+    let mut t = Trainer::open(&b, cfg(300, ActorGrad::Reinforce))
+        .unwrap()
+        .quiet();
+    t.run().unwrap();
+    let want = t.weights().unwrap();
+    let mut t = Trainer::open(&c, cfg(300, ActorGrad::Dynamics))
+        .unwrap()
+        .quiet();
+    t.run().unwrap();
+    let (diff, _) = worst_difference(&want, &t.weights().unwrap());
+    assert!(
+        diff > 0.0,
+        "the two actor gradients trained the same weights"
+    );
+    let mut t = Trainer::open(&a, cfg(200, ActorGrad::Reinforce))
+        .unwrap()
+        .quiet();
+    t.run().unwrap();
+    drop(t);
+    let mut t = Trainer::open(&a, cfg(300, ActorGrad::Reinforce))
+        .unwrap()
+        .quiet();
+    t.run().unwrap();
+    assert_same_weights(&want, &t.weights().unwrap());
+    for d in [a, b, c] {
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}
+
 #[test]
 fn evaluation_in_any_policy_mode_leaves_training_as_it_was() {
     use girl::episode::PolicyMode;

@@ -10,7 +10,7 @@ use girl_rssm::{LatentState, LossMetrics};
 use girl_traits::{eig, Error as TraitsError, Metrics, TrustRegion};
 
 use super::{one_hot, Agent};
-use crate::actor_critic::Trajectory;
+use crate::actor_critic::{ActorGrad, Trajectory};
 use crate::batch::{grounder_batch, observations, sequence_batch};
 use crate::replay::Batch;
 use crate::{Error, Result};
@@ -168,7 +168,10 @@ impl Agent {
         let (ac, pnoise) = (&self.ac, &mut self.policy_noise);
         // the actor's gradients flow through the dynamics to its actions, never into the
         // world model's weights (only the actor is stepped): a detached view skips their
-        // weight gradients
+        // weight gradients. The score-function loss rebuilds its actions from the draws on the
+        // detached states, so there the actions are detached too and imagination records no
+        // graph at all (the same values either way)
+        let through_dynamics = ac.config().actor_grad == ActorGrad::Dynamics;
         let model = self.wm.detached()?;
         let imag = model.imagine(
             &wm.start,
@@ -180,7 +183,7 @@ impl Agent {
                     .map_err(|e| girl_rssm::Error::from(TraitsError::external("actor", e)))?;
                 entropies.push(ent);
                 draws.push(eps);
-                Ok(a)
+                Ok(if through_dynamics { a } else { a.detach() })
             },
             &mut self.noise,
         )?;
