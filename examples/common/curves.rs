@@ -569,16 +569,7 @@ pub fn write_curves(
                 rows.push(("all".into(), boot.probability_of_improvement(x, y)?));
                 let enough = x.num_runs().min(y.num_runs()) >= MIN_CLAIM_SEEDS;
                 for (t, ci) in rows {
-                    let claim = match (enough, ci.lo > 0.5) {
-                        (false, _) => "too few seeds",
-                        (true, true) => "yes",
-                        (true, false) => "no",
-                    };
-                    let _ = writeln!(
-                        md,
-                        "| {other} | {t} | {:.2} [{:.2}, {:.2}] | {claim} |",
-                        ci.point, ci.lo, ci.hi
-                    );
+                    pi_row(&mut md, other, &t, &ci, enough);
                 }
             }
             let _ = writeln!(md);
@@ -661,6 +652,21 @@ pub fn write_curves(
     files.extend(write_learner(spec, runs, &dir.join("learner"))?);
     print!("{md}");
     Ok(files)
+}
+
+/// One row of a PI table: P(first > `other`) on `tasks` and whether it is a claim (`enough`
+/// seeds and the interval's lower end above 0.5).
+fn pi_row(md: &mut String, other: &str, tasks: &str, ci: &Interval, enough: bool) {
+    let claim = match (enough, ci.lo > 0.5) {
+        (false, _) => "too few seeds",
+        (true, true) => "yes",
+        (true, false) => "no",
+    };
+    let _ = writeln!(
+        md,
+        "| {other} | {tasks} | {:.2} [{:.2}, {:.2}] | {claim} |",
+        ci.point, ci.lo, ci.hi
+    );
 }
 
 /// The section on the finished runs' final policies over more episodes ([`FinalEval`]): per
@@ -760,16 +766,7 @@ fn write_final_evals(
             ));
         }
         for (t, ci, enough) in rows {
-            let claim = match (enough, ci.lo > 0.5) {
-                (false, _) => "too few seeds",
-                (true, true) => "yes",
-                (true, false) => "no",
-            };
-            let _ = writeln!(
-                md,
-                "| {other} | {t} | {:.2} [{:.2}, {:.2}] | {claim} |",
-                ci.point, ci.lo, ci.hi
-            );
+            pi_row(md, other, &t, &ci, enough);
         }
     }
     let _ = writeln!(md);
