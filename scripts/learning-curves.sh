@@ -33,7 +33,8 @@
 # FINAL_EPISODES held-out episode seeds (the first 10 are the protocol's): `girl eval
 # --episodes N` on a GIRL or Dreamer run's last checkpoint, scripts/sac_eval.py on a SAC run's
 # sac.zip, into the run's final-eval.json (`girl eval`'s layout); `--save` does it first, keeps
-# the file with the small files, and the report's table adds a section on them. A run without its checkpoint (restored from SNAPSHOT's small files) is skipped.
+# the file with the small files, and the report's table adds a section on them. A run without
+# its checkpoint (restored from SNAPSHOT's small files) is skipped.
 #
 # Needs the venv with SAC: bash scripts/setup-python.sh --with-sac. SEEDS (3), STEPS (100000),
 # OUT (runs/learning_curves) and ARGS (more flags for the example) shape the suite; the same
