@@ -7,9 +7,9 @@ so the first --eval-episodes of them are the ones of the run's curve).
     .venv/bin/python scripts/sac_eval.py --run runs/learning_curves/peers/SAC/dmc_finger-turn_hard/seed-0 \\
         --episodes 100 [--policy greedy|sample|random] > eval.json
 
---policy: greedy is model.predict(obs, deterministic=True) (the protocol's), sample the actor's
-samples (deterministic=False, as SAC trains), random uniform actions of the action box (NumPy
-seeded with the run's seed). Prints one JSON object in `girl eval`'s layout: "eval_return" (the
+--policy: as sac_peer.evaluate, which plays the episodes: greedy is model.predict(obs,
+deterministic=True) (the protocol's), sample the actor's samples (deterministic=False, as SAC
+trains), random uniform actions of the action box (NumPy seeded with the run's seed). Prints one JSON object in `girl eval`'s layout: "eval_return" (the
 mean), "return_task0_ep<E>" for every episode, plus "method", "task", "seed", "env_steps" (of the
 model), "episodes" and "policy". Reads the run's curve.json for the task and seed; fails with a
 message and exit status 2 if the run directory has no curve.json or sac.zip.
@@ -49,7 +49,6 @@ def main(argv=None):
     task, seed = curve["task"], int(curve["seed"])
     kind, _, name = task.partition("/")
 
-    import numpy as np
     import torch
     torch.set_num_threads(1)
     import torch._dynamo  # noqa: F401  (before dm_control's GL libraries, as sac_peer.py does)
@@ -58,24 +57,11 @@ def main(argv=None):
     bridge = peer.load_bridge()
     env = peer.make_env_class()(bridge.make(kind, name, True, False, 64, 64, 1, False, None))
     model = SAC.load(model_path, device=curve.get("device", "cpu"))
-    rng = np.random.default_rng(seed)
-    returns = []
-    for e in range(a.episodes):
-        obs, _ = env.reset(seed=peer.eval_seed(seed, e))
-        total, done = 0.0, False
-        while not done:
-            if a.policy == "random":
-                action = rng.uniform(env.low, env.high).astype(np.float32)
-            else:
-                action, _ = model.predict(obs, deterministic=a.policy == "greedy")
-            obs, r, term, trunc, _ = env.step(action)
-            total += r
-            done = term or trunc
-        returns.append(float(total))
+    returns, mean = peer.evaluate(model, env, seed, a.episodes, a.policy)
     env.close()
     out = {"method": "SAC", "task": task, "seed": seed, "env_steps": int(model.num_timesteps),
            "episodes": a.episodes, "policy": a.policy,
-           "eval_return": float(np.mean(returns)), "return_task0": float(np.mean(returns))}
+           "eval_return": mean, "return_task0": mean}
     out.update({"return_task0_ep%d" % e: r for e, r in enumerate(returns)})
     print(json.dumps(out, indent=2, sort_keys=True))
     return 0

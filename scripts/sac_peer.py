@@ -324,9 +324,15 @@ def versions(bridge):
     return out
 
 
-def evaluate(model, env, seed, episodes):
-    """Greedy returns on the held-out episodes (the same seeds every time)."""
+def evaluate(model, env, seed, episodes, policy="greedy"):
+    """Returns on the held-out episodes (the same seeds every time), and their mean. policy:
+    "greedy" is model.predict(obs, deterministic=True) (the protocol's), "sample" the actor's
+    samples (deterministic=False, as SAC trains), "random" uniform actions of the action box
+    (NumPy seeded with the run's seed)."""
     import numpy as np
+    if policy not in ("greedy", "sample", "random"):
+        raise ValueError("policy must be greedy, sample or random (got %r)" % policy)
+    rng = np.random.default_rng(seed)
     returns = []
     for e in range(episodes):
         if STOP["signal"] is not None:
@@ -334,7 +340,10 @@ def evaluate(model, env, seed, episodes):
         obs, _ = env.reset(seed=eval_seed(seed, e))
         total, done = 0.0, False
         while not done:
-            action, _ = model.predict(obs, deterministic=True)
+            if policy == "random":
+                action = rng.uniform(env.low, env.high).astype(np.float32)
+            else:
+                action, _ = model.predict(obs, deterministic=policy == "greedy")
             obs, r, term, trunc, _ = env.step(action)
             total += r
             done = term or trunc

@@ -336,16 +336,11 @@ impl ActorCritic {
         Ok(())
     }
 
-    /// A copy of the actor head's power-iteration vector, which sampled actions move (the
-    /// spectral norm takes one power-iteration step per sampled [`ActorCritic::act`]).
+    /// A copy of the actor head's power-iteration vector, which training moves (the spectral
+    /// norm takes one power-iteration step per [`ActorCritic::act_sample`]; acting with
+    /// [`ActorCritic::act`] leaves it as it is, sampled or not).
     pub fn actor_power_vector(&self) -> Result<Tensor> {
         self.actor.head_power_vector()
-    }
-
-    /// Sets the actor head's power-iteration vector back (from
-    /// [`ActorCritic::actor_power_vector`]).
-    pub fn set_actor_power_vector(&self, u: &Tensor) -> Result<()> {
-        self.actor.set_head_power_vector(u)
     }
 
     /// Actions for features `[N, F]`: a tanh-squashed Gaussian sample (training, exploration) or
@@ -357,12 +352,13 @@ impl ActorCritic {
         noise: &mut Noise,
         sample: bool,
     ) -> Result<(Tensor, Tensor)> {
+        self.check_feats(feats)?;
+        // acting is inference: the spectral norm's power iteration steps only in training
+        let (mean, std) = self.policy(feats, task, false)?;
         if sample {
-            let (a, ent, _) = self.act_sample(feats, task, noise)?;
+            let (a, ent, _) = Self::sample(&mean, &std, noise)?;
             return Ok((a, ent));
         }
-        self.check_feats(feats)?;
-        let (mean, _) = self.policy(feats, task, false)?;
         let n = feats.dims()[..feats.rank() - 1].to_vec();
         Ok((mean.tanh()?, Tensor::zeros(n, DType::F32, feats.device())?))
     }
@@ -378,10 +374,15 @@ impl ActorCritic {
     ) -> Result<(Tensor, Tensor, Tensor)> {
         self.check_feats(feats)?;
         let (mean, std) = self.policy(feats, task, true)?;
+        Self::sample(&mean, &std, noise)
+    }
+
+    /// `tanh(μ + σ·ε)`, its entropy estimate `−ln π(a)` and the draw `ε`.
+    fn sample(mean: &Tensor, std: &Tensor, noise: &mut Noise) -> Result<(Tensor, Tensor, Tensor)> {
         let eps = noise.randn(mean.shape(), DType::F32, mean.device())?;
-        let u = (&mean + (&std * &eps)?)?;
+        let u = (mean + (std * &eps)?)?;
         let action = u.tanh()?;
-        let log_pi = tanh_gaussian_log_prob(&eps.sqr()?, &std, &action)?;
+        let log_pi = tanh_gaussian_log_prob(&eps.sqr()?, std, &action)?;
         Ok((action, log_pi.neg()?, eps))
     }
 

@@ -103,12 +103,12 @@ pub struct Agent {
 }
 
 /// What [`Agent::act`] moves in an agent besides its [`ActState`]: the posterior's and the
-/// policy's noise streams and the actor head's power-iteration vector ([`Agent::streams`]).
+/// policy's noise streams ([`Agent::streams`]). Acting leaves every weight and the actor
+/// head's power-iteration vector as they are.
 #[derive(Clone, Debug)]
 pub struct ActingStreams {
     noise: girl_traits::NoiseState,
     policy_noise: girl_traits::NoiseState,
-    actor_power: Tensor,
 }
 
 /// What the agent keeps between env steps while acting.
@@ -331,13 +331,12 @@ impl Agent {
         Ok(a)
     }
 
-    /// What acting moves besides the acting state: the two noise streams and the actor head's
-    /// power-iteration vector (to set aside around evaluation, which must not move training).
+    /// What acting moves besides the acting state: the two noise streams (to set aside around
+    /// evaluation, which must not move training).
     pub fn streams(&self) -> Result<ActingStreams> {
         Ok(ActingStreams {
             noise: self.noise.state(),
             policy_noise: self.policy_noise.state(),
-            actor_power: self.ac.actor_power_vector()?,
         })
     }
 
@@ -345,7 +344,7 @@ impl Agent {
     pub fn restore_streams(&mut self, s: &ActingStreams) -> Result<()> {
         self.noise = Noise::from_state(&s.noise);
         self.policy_noise = Noise::from_state(&s.policy_noise);
-        self.ac.set_actor_power_vector(&s.actor_power)
+        Ok(())
     }
 
     /// Every tensor of the agent's state, for a checkpoint.

@@ -206,6 +206,32 @@ fn bad_inputs_are_errors() {
     assert!(ac.act(&wrong, None, &mut Noise::new(0), true).is_err());
 }
 
+/// Acting is inference: a sampled or greedy action leaves the spectral norm's power-iteration
+/// vector where it was, and the same sample twice (same noise) is the same action. Training's
+/// draws (`act_sample`) do step it.
+#[test]
+fn acting_leaves_the_actor_power_vector_alone() {
+    let ac = ActorCritic::new(cfg(0), 3, 2, 5).unwrap();
+    let s = Tensor::randn(0f32, 1.0, (4, 3), &Device::Cpu).unwrap();
+    let u0 = ac.actor_power_vector().unwrap().to_vec1::<f32>().unwrap();
+    let mut first = vec![];
+    for sample in [true, false, true] {
+        let (a, _) = ac.act(&s, None, &mut Noise::new(3), sample).unwrap();
+        first.push(a.flatten_all().unwrap().to_vec1::<f32>().unwrap());
+        assert_eq!(
+            ac.actor_power_vector().unwrap().to_vec1::<f32>().unwrap(),
+            u0
+        );
+    }
+    assert_eq!(first[0], first[2], "the same draw gives the same action");
+    assert_ne!(first[0], first[1], "a sample is not the mode");
+    ac.act_sample(&s, None, &mut Noise::new(3)).unwrap();
+    assert_ne!(
+        ac.actor_power_vector().unwrap().to_vec1::<f32>().unwrap(),
+        u0
+    );
+}
+
 /// Mean imagined entropy per action dimension over the last `tail` of `updates` updates on the
 /// toy problem, and the temperature after each update.
 fn entropy_run(c: ActorCriticConfig, updates: usize, tail: usize) -> (f64, Vec<f64>) {

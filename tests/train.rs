@@ -140,8 +140,8 @@ fn evaluation_in_any_policy_mode_leaves_training_as_it_was() {
     let mut plain = Trainer::open(&b, cfg()).unwrap().quiet();
     plain.run().unwrap();
     let want = plain.weights().unwrap();
-    // sampled actions move the noise streams and the actor head's power iteration; random
-    // ones draw actions: evaluation sets all of it back
+    // sampled actions move the noise streams, random ones draw actions: evaluation sets all
+    // of it back
     let mut t = Trainer::open(&a, cfg()).unwrap().quiet();
     for mode in [PolicyMode::Explore, PolicyMode::Random, PolicyMode::Greedy] {
         let m = t.evaluate_with(2, mode).unwrap();

@@ -100,11 +100,6 @@ impl SpectralLinear {
         Ok(self.u.as_tensor().copy()?)
     }
 
-    /// Sets the power iteration's vector `u` (from [`SpectralLinear::power_vector`]).
-    fn set_power_vector(&self, u: &Tensor) -> Result<()> {
-        Ok(self.u.set(u)?)
-    }
-
     /// `x` `[..., in]` → `x·(W / σ)ᵀ + b` `[..., out]`.
     fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let w = self.weight.broadcast_div(&self.sigma(train)?)?;
@@ -148,11 +143,6 @@ impl Mlp {
     /// A copy of the head's power-iteration vector, which a forward pass with `train` moves.
     pub(super) fn head_power_vector(&self) -> Result<Tensor> {
         self.head.power_vector()
-    }
-
-    /// Sets the head's power-iteration vector back (from [`Mlp::head_power_vector`]).
-    pub(super) fn set_head_power_vector(&self, u: &Tensor) -> Result<()> {
-        self.head.set_power_vector(u)
     }
 
     /// The network on `x` `[..., F]` (and task one-hots `[..., tasks]`) → `[..., out]`.

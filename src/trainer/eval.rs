@@ -79,9 +79,8 @@ impl Trainer {
         self.set_aside(|t| t.evaluate_inner(episodes, policy))
     }
 
-    /// Runs `f` on held-out episodes and puts training's acting state (its random streams and
-    /// the actor's power-iteration vector, [`crate::agent::ActingStreams`]) back as it was
-    /// before, whether `f` succeeded or not.
+    /// Runs `f` on held-out episodes and puts training's acting state (its random streams,
+    /// [`crate::agent::ActingStreams`]) back as it was before, whether `f` succeeded or not.
     fn set_aside<T>(&mut self, f: impl FnOnce(&mut Self) -> Result<T>) -> Result<T> {
         let saved = self.agent.streams()?;
         let out = f(self);
