@@ -37,8 +37,11 @@
 # its checkpoint (restored from SNAPSHOT's small files) is skipped.
 #
 # Needs the venv with SAC: bash scripts/setup-python.sh --with-sac. SEEDS (3), STEPS (100000),
-# OUT (runs/learning_curves) and ARGS (more flags for the example) shape the suite; the same
-# values must be given to every call on one OUT.
+# OUT (runs/learning_curves), PEERS (sac; empty for none) and ARGS (more flags for the example)
+# shape the suite; the same values must be given to every call on one OUT. The long cheetah-run
+# check (docs/benchmarks.md, "Learning curves against peers"):
+#   OUT=runs/cheetah_long SNAPSHOT=docs/results/cheetah-long SEEDS=1 STEPS=500000 JOBS=1 \
+#     PEERS= ARGS="--tasks dmc/cheetah-run --methods girl" bash scripts/learning-curves.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-runs/learning_curves}
@@ -51,7 +54,8 @@ SNAPSHOT=${SNAPSHOT:-docs/results/learning-curves}
 logs="$OUT/logs"
 # the binary is copied out of target/, so a rebuild does not replace it under running processes
 exe="$OUT/bin/learning_curves"
-args=(--seeds "$SEEDS" --steps "$STEPS" --peers sac --out "$OUT" ${ARGS:-})
+PEERS=${PEERS-sac}
+args=(--seeds "$SEEDS" --steps "$STEPS" ${PEERS:+--peers "$PEERS"} --out "$OUT" ${ARGS:-})
 
 # Restores into OUT what SNAPSHOT holds and OUT lacks (a fresh clone, a new machine):
 restore() {
