@@ -143,6 +143,7 @@ case "${1:-}" in
         done
         n=$((n + 1))
     done < <(find "$OUT/runs" "$OUT/peers" -name result.json 2>/dev/null | sort)
+    mkdir -p "$SNAPSHOT"
     cp "$OUT/grid.json" "$SNAPSHOT/grid.json"
     # each unfinished run with a checkpoint, packed whole: its latest checkpoint, the replay,
     # config and metrics (the LOCK of a running process and older checkpoints stay behind)
