@@ -10,8 +10,9 @@ so the first --eval-episodes of them are the ones of the run's curve).
 --policy: as sac_peer.evaluate, which plays the episodes: greedy is model.predict(obs,
 deterministic=True) (the protocol's), sample the actor's samples (deterministic=False, as SAC
 trains), random uniform actions of the action box (NumPy seeded with the run's seed). Prints
-one JSON object in `girl eval`'s layout: "eval_return" (the mean), "return_task0_ep<E>" for every episode, plus "method", "task", "seed", "env_steps" (of the
-model), "episodes" and "policy". Reads the run's curve.json for the task and seed; fails with a
+one JSON object in `girl eval`'s layout: "eval_return" (the mean), "return_task0_ep<E>" for
+every episode, plus "method", "task", "seed", "env_steps" (of the model), "episodes" and
+"policy". Reads the run's curve.json for the task and seed; fails with a
 message and exit status 2 if the run directory has no curve.json or sac.zip.
 """
 import argparse
