@@ -17,6 +17,10 @@
 #                                              # the unfinished ones packed, and curves/ into
 #                                              # SNAPSHOT, to commit (after --stop: a run that
 #                                              # checkpoints while it is packed fails the save)
+#   BASE=runs/learning_curves bash scripts/learning-curves.sh --compare
+#                                              # OUT's methods beside BASE's others (a rerun of
+#                                              # one method against the suite's peers), in
+#                                              # OUT/compare, curves/ to SNAPSHOT/compare
 #
 # A finished run is its small files (result.json, metrics.jsonl, config.json; a peer's
 # curve.json), which `--save` copies to SNAPSHOT (docs/results/learning-curves). An unfinished
@@ -127,6 +131,33 @@ case "${1:-}" in
     final_evals
     exit 0
     ;;
+--compare)
+    # OUT's methods beside the other methods of BASE (a suite run the same way, with BASE_ARGS
+    # and BASE_PEERS its ARGS and PEERS): a report over links to both, in OUT/compare, its
+    # curves/ copied to SNAPSHOT/compare
+    [ -n "${BASE:-}" ] || { echo "--compare needs BASE=<the other suite's OUT>" >&2; exit 2; }
+    [ -f "$BASE/grid.json" ] || { echo "no $BASE/grid.json: BASE is not a suite's OUT" >&2; exit 1; }
+    [ -x "$exe" ] || { echo "no $exe: start the suite first" >&2; exit 1; }
+    cmp="$OUT/compare"
+    rm -rf "$cmp"
+    mkdir -p "$cmp/runs" "$cmp/peers"
+    cp "$BASE/grid.json" "$cmp/grid.json"
+    for kind in runs peers; do
+        for src in "$OUT/$kind"/* "$BASE/$kind"/*; do
+            [ -d "$src" ] || continue
+            m=$(basename "$src")
+            [ -e "$cmp/$kind/$m" ] || ln -s "$(realpath "$src")" "$cmp/$kind/$m"
+        done
+    done
+    base_peers=${BASE_PEERS-sac}
+    "$exe" --seeds "$SEEDS" --steps "$STEPS" ${base_peers:+--peers "$base_peers"} \
+        --out "$cmp" ${BASE_ARGS:-} --report-only
+    rm -rf "$SNAPSHOT/compare"
+    mkdir -p "$SNAPSHOT/compare"
+    cp -r "$cmp/curves" "$SNAPSHOT/compare/curves"
+    echo "$(ls "$cmp/runs" "$cmp/peers" | grep -v : | xargs) from $OUT and $BASE: $cmp, curves in $SNAPSHOT/compare"
+    exit 0
+    ;;
 --report | --save)
     [ -x "$exe" ] || { echo "no $exe: start the suite first" >&2; exit 1; }
     if [ "$1" = --save ]; then final_evals; fi
@@ -169,7 +200,7 @@ case "${1:-}" in
     ;;
 "") ;;
 *)
-    echo "usage: learning-curves.sh [--report | --save | --stop | --restore | --final-evals]" >&2
+    echo "usage: learning-curves.sh [--report | --save | --stop | --restore | --final-evals | --compare]" >&2
     exit 2
     ;;
 esac
