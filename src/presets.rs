@@ -148,11 +148,14 @@ impl AgentConfig {
 }
 
 /// `loss.semantic_prior` of the presets with a real grounder (docs/benchmarks.md, "Learning
-/// curves against peers"): the prior trained on the real `c_t` alone drifts in imagination,
-/// where it reads `Ψ(h_t)`, by three to six times its drift on the real `c_t`; with half of the
-/// loss's positions on `sg Ψ(h)` GIRL learned dmc/cheetah-run faster than with none. The
-/// paper's eq:full is `--set agent.rssm.loss.semantic_prior=0`.
-pub const SEMANTIC_PRIOR: f64 = 0.5;
+/// curves against peers"): imagination conditions the prior on `Ψ(h_t)`, and a prior trained on
+/// the real `c_t` drifts there far more than on `c_t` (at 0.5, where half the loss's positions
+/// read `sg Ψ(h)`, still 3–21× the baseline's drift on the cells where GIRL trailed). At 1 the
+/// prior is trained on what imagination gives it, the two rolls agree, and the trust region
+/// bounds imagination's own prior; on the same seeds GIRL then ended above its 0.5 runs on every
+/// cheetah-run and cartpole-swingup cell. The paper's eq:full is
+/// `--set agent.rssm.loss.semantic_prior=0`.
+pub const SEMANTIC_PRIOR: f64 = 1.0;
 
 impl Preset {
     /// The agent configuration of this preset for an env, at a size. Pixel-grounded presets
@@ -271,7 +274,7 @@ impl Preset {
             rssm.ensemble = 1;
         }
         if !matches!(self, Self::NoGround | Self::Dreamer) {
-            // a real grounder: half the loss's prior positions read sg Ψ(h), as imagination does
+            // a real grounder: the loss's prior reads sg Ψ(h), as imagination does
             rssm.loss.semantic_prior = SEMANTIC_PRIOR;
         }
         let mut actor_critic = if paper {
@@ -336,10 +339,10 @@ mod tests {
         }
     }
 
-    /// The presets with a real grounder train half the loss's prior on Ψ(h); the constant
-    /// ones (whose Ψ only regresses the constant) do not.
+    /// The presets with a real grounder train the loss's prior on Ψ(h) at every position; the
+    /// constant ones (whose Ψ only regresses the constant) do not.
     #[test]
-    fn grounded_presets_train_the_prior_on_psi_at_half_the_positions() {
+    fn grounded_presets_train_the_prior_on_psi() {
         for size in [Size::Small, Size::Paper] {
             for p in [
                 Preset::Girl,
