@@ -690,7 +690,7 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
         cfg.with_overrides(&[
             "agent.grounder.distill.start_step=350".into(),
             format!("agent.grounder.distill.tau={DISTILL_TAU}"),
-            "agent.grounder.distill.patience=5".into(),
+            format!("agent.grounder.distill.patience={DISTILL_PATIENCE}"),
             "agent.grounder.distill.lr=0.01".into(),
             "agent.grounder.student.channels=[8,16]".into(),
         ])
@@ -741,6 +741,11 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
         .collect();
     assert_eq!(refreshes.len(), 1, "{refreshes:?}");
     let rows = refreshes[0]["metrics"]["rows"].as_f64().unwrap();
+    eprintln!(
+        "the teacher retired at env step {} after {} distillation updates",
+        refreshes[0]["metrics"]["env_step"],
+        losses.len()
+    );
     assert!(
         rows > 0.0 && rows <= replay.len() as f64,
         "{rows} rows refreshed of {}",
@@ -789,7 +794,10 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
     }
     assert!(losses.len() >= 5, "{} distillation updates", losses.len());
     assert!(losses[0] > DISTILL_TAU, "the first loss is already below τ");
-    assert!(losses[losses.len() - 5..].iter().all(|&l| l < DISTILL_TAU));
+    let patience = DISTILL_PATIENCE as usize;
+    assert!(losses[losses.len() - patience..]
+        .iter()
+        .all(|&l| l < DISTILL_TAU));
     assert!(
         losses[0] > 20.0 * losses[losses.len() - 1],
         "the loss did not fall"
@@ -814,9 +822,13 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
 }
 
 /// τ_distill of the Distill test: the paper's 0.05. With the test's student lr of 10⁻² (the
-/// paper's 10⁻³ would need some ten times more updates) the loss falls from about 3.2 to 0.05
-/// in some 55 updates and retires the teacher near env step 470.
+/// paper's 10⁻³ would need some ten times more updates) the loss falls from about 2.5 to 0.05
+/// in some 20 updates (one per two env steps from step 350).
 const DISTILL_TAU: f64 = 0.05;
+/// Updates in a row below [`DISTILL_TAU`] before the teacher retires. With 15 the teacher
+/// retires near env step 420, after the stop "before retirement" at 400 (with 5 it retired
+/// near 398 once the preset's prior read `Ψ(h)` only, and the test could not stop before it).
+const DISTILL_PATIENCE: u64 = 15;
 
 /// The trust rule is one `--set` away: the paper's literal form in the GIRL preset, and a
 /// controller floor that disagrees with the free nats refused before anything runs.
