@@ -142,11 +142,14 @@ case "${1:-}" in
     rm -rf "$cmp"
     mkdir -p "$cmp/runs" "$cmp/peers"
     cp "$BASE/grid.json" "$cmp/grid.json"
+    linked=()
     for kind in runs peers; do
         for src in "$OUT/$kind"/* "$BASE/$kind"/*; do
             [ -d "$src" ] || continue
             m=$(basename "$src")
-            [ -e "$cmp/$kind/$m" ] || ln -s "$(realpath "$src")" "$cmp/$kind/$m"
+            [ -e "$cmp/$kind/$m" ] && continue
+            ln -s "$(realpath "$src")" "$cmp/$kind/$m"
+            linked+=("$m from $(dirname "$(dirname "$src")")")
         done
     done
     base_peers=${BASE_PEERS-sac}
@@ -155,7 +158,8 @@ case "${1:-}" in
     rm -rf "$SNAPSHOT/compare"
     mkdir -p "$SNAPSHOT/compare"
     cp -r "$cmp/curves" "$SNAPSHOT/compare/curves"
-    echo "$(ls "$cmp/runs" "$cmp/peers" | grep -v : | xargs) from $OUT and $BASE: $cmp, curves in $SNAPSHOT/compare"
+    printf 'compared %s\n' "${linked[@]}"
+    echo "report in $cmp, curves in $SNAPSHOT/compare"
     exit 0
     ;;
 --report | --save)

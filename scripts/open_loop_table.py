@@ -3,7 +3,7 @@
 For each GIRL or Dreamer run under OUT/runs/<method>/<task>/seed-N that finished (result.json)
 and kept its checkpoint, runs `examples/open_loop.rs --episodes N` (50 steps on the real actions
 after a 5-step prefix, on N held-out episodes; docs/benchmarks.md, "Why GIRL fell behind") and
-writes one record per run: the final returns (10 episodes from the run's last evaluation, 100
+writes one record per run: the final returns (10 episodes from the run's result.json, 100
 from its final-eval.json where `learning-curves.sh --final-evals` wrote one) and, for each
 grounding the model is rolled on (`real`: the grounder's c_t, as the filter and DFM see it;
 `semantic`: Psi(h_t), as imagination rolls it), the state error, drift and reward error as
@@ -27,16 +27,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def last_eval(metrics: Path) -> float | None:
-    ret = None
-    with metrics.open() as f:
-        for line in f:
-            rec = json.loads(line)
-            if rec.get("kind") == "eval":
-                ret = rec["metrics"]["eval_return"]
-    return ret
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, required=True, help="the suite's OUT")
@@ -54,7 +44,7 @@ def main() -> int:
     rows = []
     for res in sorted((args.out / "runs").glob("*/*/seed-*/result.json")):
         run = res.parent
-        method, task_dir, seed = run.parts[-3], run.parts[-2], int(run.name.split("-")[1])
+        result = json.loads(res.read_text())
         if not (run / "checkpoints" / "LATEST").exists():
             print(f"skipped {run}: no checkpoint", file=sys.stderr)
             continue
@@ -66,10 +56,10 @@ def main() -> int:
             summary = json.loads((Path(tmp) / "summary.json").read_text())
         final = run / "final-eval.json"
         row = {
-            "method": method,
-            "task": task_dir.replace("_", "/", 1),
-            "seed": seed,
-            "final_return_10": last_eval(run / "metrics.jsonl"),
+            "method": result["method"],
+            "task": result["task"],
+            "seed": result["seed"],
+            "final_return_10": result["final_return"],
             "final_return_100": json.loads(final.read_text())["eval_return"]
             if final.exists()
             else None,
@@ -81,7 +71,7 @@ def main() -> int:
         row["episodes"] = args.episodes
         rows.append(row)
         print(
-            f"{method} {row['task']} seed {seed}: state {row['real_state_mse'][0]:.3f} / "
+            f"{row['method']} {row['task']} seed {row['seed']}: state {row['real_state_mse'][0]:.3f} / "
             f"{row['semantic_state_mse'][0]:.3f}, drift {row['real_drift'][0]:.2f} / "
             f"{row['semantic_drift'][0]:.2f} (real / semantic)"
         )

@@ -792,10 +792,13 @@ fn distill_trains_the_student_retires_the_teacher_and_resumes_exactly() {
             .unwrap();
         assert_eq!(diff, 0.0, "grounding from the cache differs by {diff}");
     }
-    assert!(losses.len() >= 5, "{} distillation updates", losses.len());
+    assert!(
+        losses.len() >= DISTILL_PATIENCE,
+        "{} distillation updates",
+        losses.len()
+    );
     assert!(losses[0] > DISTILL_TAU, "the first loss is already below τ");
-    let patience = DISTILL_PATIENCE as usize;
-    assert!(losses[losses.len() - patience..]
+    assert!(losses[losses.len() - DISTILL_PATIENCE..]
         .iter()
         .all(|&l| l < DISTILL_TAU));
     assert!(
@@ -828,7 +831,7 @@ const DISTILL_TAU: f64 = 0.05;
 /// Updates in a row below [`DISTILL_TAU`] before the teacher retires. With 15 the teacher
 /// retires near env step 420, after the stop "before retirement" at 400 (with 5 it retired
 /// near 398 once the preset's prior read `Ψ(h)` only, and the test could not stop before it).
-const DISTILL_PATIENCE: u64 = 15;
+const DISTILL_PATIENCE: usize = 15;
 
 /// The trust rule is one `--set` away: the paper's literal form in the GIRL preset, and a
 /// controller floor that disagrees with the free nats refused before anything runs.
