@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::actor_critic::ActorCritic;
 use crate::batch::single;
 use crate::normalise::StateNorm;
-use crate::replay::{Batch, StepLayout};
+use crate::replay::{Batch, Replay, StepLayout};
 use crate::Result;
 
 mod prepare;
@@ -40,6 +40,10 @@ pub struct UpdateConfig {
     /// Normalise state observations with statistics of the prefill data (see
     /// [`crate::normalise`]); the trainer fits them before the first update. True.
     pub normalise_states: bool,
+    /// Fit again, at every episode end and from the whole replay, the state dimensions the
+    /// prefill did not scale ([`StateNorm::refit`]: constant in it, or spread wider over the
+    /// episode starts); false keeps the prefill's fit for the run. True.
+    pub refit_unscaled_states: bool,
 }
 
 impl Default for UpdateConfig {
@@ -51,6 +55,7 @@ impl Default for UpdateConfig {
             intrinsic: 0.01,
             intrinsic_eig: EigEstimator::Bhattacharyya,
             normalise_states: true,
+            refit_unscaled_states: true,
         }
     }
 }
@@ -271,6 +276,23 @@ impl Agent {
         self.normalise_in_place(&mut b.states);
         self.normalise_in_place(&mut b.history_states);
         Cow::Owned(b)
+    }
+
+    /// At an episode end: fits again, from every state `replays` hold, the dimensions of the
+    /// state normaliser that the prefill did not scale ([`StateNorm::refit_from`]), when the
+    /// config asks for it
+    /// ([`UpdateConfig::refit_unscaled_states`]). Returns whether anything was fitted.
+    pub fn refit_state_norm(&mut self, replays: &[Replay]) -> bool {
+        if !self.cfg.refit_unscaled_states {
+            return false;
+        }
+        match &mut self.state_norm {
+            Some(n) => {
+                let refs: Vec<&Replay> = replays.iter().collect();
+                n.refit_from(&refs)
+            }
+            None => false,
+        }
     }
 
     /// Whether the agent wants a state normaliser fitted and has none yet.

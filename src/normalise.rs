@@ -7,10 +7,20 @@
 //! head, which reads the latent, cannot see it. Normalising to unit scale makes every
 //! dimension count. The world model, the grounder and the policy all see normalised states;
 //! the replay keeps raw ones.
+//!
+//! A dimension the prefill does not scale is fitted again. A quantity drawn at reset and then
+//! held (finger-turn_hard's target position) is constant over a one-episode prefill: its std
+//! would sit at the floor and every later episode's value be multiplied by 1/[`StateNorm::MIN_STD`]
+//! and clipped to ±[`StateNorm::CLIP`], the input the task turns on saturated. So at every episode
+//! end ([`StateNorm::refit_from`]) a dimension whose spread over the stored episode starts, the
+//! environment's reset distribution that no policy moves, is wider than its fitted std, or whose
+//! prefill spread was below the floor, joins [`StateNorm::refit`], and the listed dimensions are
+//! fitted again on the whole replay. The others stay as the prefill fixed them: a policy that
+//! only drives a state further than random actions did (a running cheetah's speed) lists nothing.
 
 use serde::{Deserialize, Serialize};
 
-use crate::replay::Replay;
+use crate::replay::{Replay, StateSums};
 
 /// Per-dimension affine normaliser `x ↦ clip((x − mean) / std, ±CLIP)`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -19,6 +29,12 @@ pub struct StateNorm {
     pub mean: Vec<f32>,
     /// Per-dimension standard deviation, at least [`StateNorm::MIN_STD`].
     pub std: Vec<f32>,
+    /// The dimensions the prefill did not scale, ascending: spread below [`StateNorm::MIN_STD`]
+    /// in the data of the first fit, or over the episode starts wider than the fitted std.
+    /// [`StateNorm::refit_from`] fits them again (empty in a checkpoint written before this
+    /// field).
+    #[serde(default)]
+    pub refit: Vec<usize>,
 }
 
 impl StateNorm {
@@ -31,9 +47,60 @@ impl StateNorm {
     /// Fits mean and std over every stored state of the replays; `None` when they hold no
     /// states (pixel-only layouts) or no steps.
     pub fn fit(replays: &[&Replay]) -> Option<Self> {
-        let mut acc: Option<(Vec<f64>, Vec<f64>, u64)> = None;
+        let (mean, spread) = Self::moments(replays)?;
+        let refit = spread
+            .iter()
+            .enumerate()
+            .filter(|(_, &s)| s < Self::MIN_STD)
+            .map(|(i, _)| i)
+            .collect();
+        let std = spread.iter().map(|s| s.max(Self::MIN_STD)).collect();
+        Some(Self { mean, std, refit })
+    }
+
+    /// At an episode end: lists the dimensions whose spread over the episode starts in
+    /// `replays` is wider than their fitted std, then fits every listed dimension of
+    /// [`StateNorm::refit`] again on every state `replays` hold (the floor kept), the others
+    /// unchanged. Returns whether anything was fitted: false when no dimension is listed, the
+    /// replays hold no states, or their dimension is not this one's.
+    pub fn refit_from(&mut self, replays: &[&Replay]) -> bool {
+        let d = self.dim();
+        if let Some((_, starts)) = Self::moments_of(replays, Replay::start_state_sums) {
+            if starts.len() == d {
+                for (i, &s) in starts.iter().enumerate() {
+                    if s > self.std[i] && !self.refit.contains(&i) {
+                        self.refit.push(i);
+                    }
+                }
+                self.refit.sort_unstable();
+            }
+        }
+        if self.refit.is_empty() {
+            return false;
+        }
+        let Some((mean, spread)) = Self::moments(replays).filter(|(m, _)| m.len() == d) else {
+            return false;
+        };
+        for &i in &self.refit {
+            self.mean[i] = mean[i];
+            self.std[i] = spread[i].max(Self::MIN_STD);
+        }
+        true
+    }
+
+    /// Per-dimension mean and standard deviation (no floor) over every stored state.
+    fn moments(replays: &[&Replay]) -> Option<(Vec<f32>, Vec<f32>)> {
+        Self::moments_of(replays, Replay::state_sums)
+    }
+
+    /// Per-dimension mean and standard deviation (no floor) from the replays' `sums`.
+    fn moments_of(
+        replays: &[&Replay],
+        sums: fn(&Replay) -> StateSums,
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        let mut acc: Option<StateSums> = None;
         for r in replays {
-            let (s, s2, n) = r.state_sums();
+            let (s, s2, n) = sums(r);
             match &mut acc {
                 None => acc = Some((s, s2, n)),
                 Some((a, a2, an)) => {
@@ -58,10 +125,10 @@ impl StateNorm {
             .zip(&s2)
             .map(|(x, x2)| {
                 let m = x / n;
-                ((x2 / n - m * m).max(0.0).sqrt() as f32).max(Self::MIN_STD)
+                (x2 / n - m * m).max(0.0).sqrt() as f32
             })
             .collect();
-        Some(Self { mean, std })
+        Some((mean, std))
     }
 
     /// The state dimension.
@@ -80,5 +147,128 @@ impl StateNorm {
                 *v = ((*v - m) / s).clamp(-Self::CLIP, Self::CLIP);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::{ReplayConfig, StepLayout, StepRecord};
+
+    /// `episodes` episodes of `len` steps of a 2-d state `state(e, t)`.
+    fn replay_of(episodes: usize, len: usize, state: impl Fn(usize, usize) -> [f32; 2]) -> Replay {
+        let layout = StepLayout {
+            state_dim: 2,
+            pixels: None,
+            action_dim: 1,
+            feature_dim: 0,
+        };
+        let cfg = ReplayConfig {
+            capacity: 10_000,
+            chunk_steps: 256,
+            memory_budget: None,
+        };
+        let mut r = Replay::new(layout, cfg).unwrap();
+        for e in 0..episodes {
+            for t in 0..len {
+                let s = state(e, t);
+                r.push(&StepRecord {
+                    state: Some(&s),
+                    pixels: None,
+                    action: &[0.0],
+                    reward: 0.0,
+                    is_first: t == 0,
+                    is_terminal: false,
+                    task: 0,
+                    features: None,
+                })
+                .unwrap();
+            }
+        }
+        r
+    }
+
+    /// Dimension 0 moves within an episode from the same start; dimension 1 is the episode's
+    /// goal `GOALS[e]`, drawn at reset and held.
+    const GOALS: [f32; 4] = [0.3, -0.2, 0.1, -0.4];
+
+    fn goal_task(episodes: usize) -> Replay {
+        replay_of(episodes, 100, |e, t| [(t as f32 * 0.7).sin(), GOALS[e]])
+    }
+
+    #[test]
+    fn a_goal_held_through_the_prefill_is_fitted_again_from_the_replay() {
+        // a one-episode prefill: the goal is constant, so its std sits at the floor
+        let mut norm = StateNorm::fit(&[&goal_task(1)]).unwrap();
+        assert_eq!(norm.refit, vec![1]);
+        assert_eq!(norm.std[1], StateNorm::MIN_STD);
+        let moving = (norm.mean[0], norm.std[0]);
+        // without the refit a later goal of −0.2 is saturated at the clip
+        let mut x = [0.0, -0.2];
+        norm.apply(&mut x);
+        assert_eq!(x[1], -StateNorm::CLIP);
+        // four episodes with four goals: the goal's scale comes from them
+        assert!(norm.refit_from(&[&goal_task(4)]));
+        let m = GOALS.iter().sum::<f32>() / 4.0;
+        let sd = (GOALS.iter().map(|g| (g - m) * (g - m)).sum::<f32>() / 4.0).sqrt();
+        assert!((norm.mean[1] - m).abs() < 1e-5, "{} vs {m}", norm.mean[1]);
+        assert!((norm.std[1] - sd).abs() < 1e-5, "{} vs {sd}", norm.std[1]);
+        let mut x = [0.0, -0.2];
+        norm.apply(&mut x);
+        assert!(x[1].abs() < 2.0, "{}", x[1]);
+        // the dimension the prefill scaled stays as the prefill fixed it
+        assert_eq!((norm.mean[0], norm.std[0]), moving);
+        assert_eq!(norm.refit, vec![1]);
+    }
+
+    #[test]
+    fn a_dimension_whose_episode_starts_spread_wider_than_the_prefill_joins_the_refit() {
+        // the prefill moves dimension 1 a little about its start; the starts, one per
+        // episode, spread wider (finger-turn_hard's distance to the target)
+        let state = |e: usize, t: usize| [(t as f32).sin(), GOALS[e] + 0.02 * (t as f32).cos()];
+        let mut norm = StateNorm::fit(&[&replay_of(1, 100, state)]).unwrap();
+        assert!(norm.refit.is_empty(), "{:?}", norm.std);
+        assert!(
+            norm.std[1] > StateNorm::MIN_STD && norm.std[1] < 0.02,
+            "{}",
+            norm.std[1]
+        );
+        assert!(norm.refit_from(&[&replay_of(4, 100, state)]));
+        assert_eq!(norm.refit, vec![1]);
+        assert!(norm.std[1] > 0.2, "{}", norm.std[1]);
+    }
+
+    #[test]
+    fn a_policy_that_drives_a_state_further_than_the_prefill_refits_nothing() {
+        // every episode starts at rest; later episodes move dimension 0 ten times further
+        let prefill = replay_of(1, 100, |_, t| [(t as f32 * 0.3).sin(), (t as f32).cos()]);
+        let mut norm = StateNorm::fit(&[&prefill]).unwrap();
+        assert!(norm.refit.is_empty());
+        let before = norm.clone();
+        let later = replay_of(4, 100, |e, t| {
+            let reach = if e == 0 { 1.0 } else { 10.0 };
+            [reach * (t as f32 * 0.3).sin(), (t as f32).cos()]
+        });
+        assert!(!norm.refit_from(&[&later]));
+        assert_eq!(norm, before);
+    }
+
+    #[test]
+    fn a_checkpoint_without_the_refit_list_still_loads() {
+        let old = r#"{"mean":[0.0,1.0],"std":[1.0,0.01]}"#;
+        let norm: StateNorm = serde_json::from_str(old).unwrap();
+        assert!(norm.refit.is_empty());
+    }
+
+    #[test]
+    fn a_replay_of_another_dimension_refits_nothing() {
+        let mut norm = StateNorm {
+            mean: vec![0.0; 3],
+            std: vec![1.0, 1.0, StateNorm::MIN_STD],
+            refit: vec![2],
+        };
+        let before = norm.clone();
+        assert!(!norm.refit_from(&[&goal_task(2)]));
+        assert_eq!(norm, before);
     }
 }

@@ -85,6 +85,9 @@ pub struct StepRecord<'a> {
     pub features: Option<&'a [f32]>,
 }
 
+/// Per-dimension sums `(Σx, Σx², n)` of stored states ([`Replay::state_sums`]).
+pub type StateSums = (Vec<f64>, Vec<f64>, u64);
+
 /// A sampled batch of B windows of T steps, each field row-major `[B, T, ...]`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Batch {
@@ -298,7 +301,7 @@ impl Replay {
 
     /// Per-dimension sums `(Σx, Σx², n)` of the stored state observations (for the agent's
     /// state normaliser); empty sums when the layout has no state.
-    pub fn state_sums(&self) -> (Vec<f64>, Vec<f64>, u64) {
+    pub fn state_sums(&self) -> StateSums {
         let d = self.layout.state_dim;
         let (mut s, mut s2) = (vec![0f64; d], vec![0f64; d]);
         if d == 0 {
@@ -312,6 +315,28 @@ impl Replay {
             }
         }
         (s, s2, n as u64)
+    }
+
+    /// [`Replay::state_sums`] over the stored episode starts only (rows with `is_first`): the
+    /// environment's reset distribution, which no policy moves.
+    pub fn start_state_sums(&self) -> StateSums {
+        let d = self.layout.state_dim;
+        let (mut s, mut s2) = (vec![0f64; d], vec![0f64; d]);
+        if d == 0 {
+            return (s, s2, 0);
+        }
+        let mut n = 0u64;
+        for (row, &first) in self.cols.states.chunks_exact(d).zip(&self.cols.first) {
+            if first == 0 {
+                continue;
+            }
+            n += 1;
+            for (i, &x) in row.iter().enumerate() {
+                s[i] += f64::from(x);
+                s2[i] += f64::from(x) * f64::from(x);
+            }
+        }
+        (s, s2, n)
     }
 
     /// The stored state observations cut into episodes at their first steps, oldest first (the

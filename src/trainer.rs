@@ -518,6 +518,7 @@ impl Trainer {
             },
         )?;
         self.state.episodes += 1;
+        self.agent.refit_state_norm(&self.replays);
         let mut m = Metrics::new();
         m.insert("return".into(), outcome.ret);
         m.insert("task".into(), task as f64);
