@@ -18,8 +18,10 @@
 #                                              # SNAPSHOT, to commit (after --stop: a run that
 #                                              # checkpoints while it is packed fails the save)
 #   BASE=runs/learning_curves bash scripts/learning-curves.sh --compare
-#                                              # OUT's methods beside BASE's others (a rerun of
-#                                              # one method against the suite's peers), in
+#                                              # OUT's cells beside BASE's others (a rerun of
+#                                              # one method or task against the suite's peers;
+#                                              # BASE may list several suites, the first to
+#                                              # hold a method's task gives it), in
 #                                              # OUT/compare, curves/ to SNAPSHOT/compare
 #
 # A finished run is its small files (result.json, metrics.jsonl, config.json; a peer's
@@ -132,24 +134,33 @@ case "${1:-}" in
     exit 0
     ;;
 --compare)
-    # OUT's methods beside the other methods of BASE (a suite run the same way, with BASE_ARGS
-    # and BASE_PEERS its ARGS and PEERS): a report over links to both, in OUT/compare, its
-    # curves/ copied to SNAPSHOT/compare
-    [ -n "${BASE:-}" ] || { echo "--compare needs BASE=<the other suite's OUT>" >&2; exit 2; }
-    [ -f "$BASE/grid.json" ] || { echo "no $BASE/grid.json: BASE is not a suite's OUT" >&2; exit 1; }
+    # OUT's cells beside those of BASE, one or more suites run the same way (space-separated;
+    # BASE_ARGS and BASE_PEERS the last one's ARGS and PEERS): a report over links to them, in
+    # OUT/compare, its curves/ copied to SNAPSHOT/compare. Cells are linked per method and task,
+    # OUT's first and then each BASE in turn, the first to have a (method, task) giving it: a
+    # rerun of some tasks goes beside another suite's other tasks.
+    [ -n "${BASE:-}" ] || { echo "--compare needs BASE=<the other suites' OUTs>" >&2; exit 2; }
+    read -r -a bases <<< "$BASE"
+    for b in "${bases[@]}"; do
+        [ -f "$b/grid.json" ] || { echo "no $b/grid.json: $b is not a suite's OUT" >&2; exit 1; }
+    done
     [ -x "$exe" ] || { echo "no $exe: start the suite first" >&2; exit 1; }
     cmp="$OUT/compare"
     rm -rf "$cmp"
     mkdir -p "$cmp/runs" "$cmp/peers"
-    cp "$BASE/grid.json" "$cmp/grid.json"
+    cp "${bases[-1]}/grid.json" "$cmp/grid.json"
     linked=()
     for kind in runs peers; do
-        for src in "$OUT/$kind"/* "$BASE/$kind"/*; do
-            [ -d "$src" ] || continue
-            m=$(basename "$src")
-            [ -e "$cmp/$kind/$m" ] && continue
-            ln -s "$(realpath "$src")" "$cmp/$kind/$m"
-            linked+=("$m from $(dirname "$(dirname "$src")")")
+        for suite in "$OUT" "${bases[@]}"; do
+            for src in "$suite/$kind"/*/*; do
+                [ -d "$src" ] || continue
+                m=$(basename "$(dirname "$src")")
+                t=$(basename "$src")
+                [ -e "$cmp/$kind/$m/$t" ] && continue
+                mkdir -p "$cmp/$kind/$m"
+                ln -s "$(realpath "$src")" "$cmp/$kind/$m/$t"
+                linked+=("$m $t from $suite")
+            done
         done
     done
     base_peers=${BASE_PEERS-sac}
@@ -158,7 +169,7 @@ case "${1:-}" in
     rm -rf "$SNAPSHOT/compare"
     mkdir -p "$SNAPSHOT/compare"
     cp -r "$cmp/curves" "$SNAPSHOT/compare/curves"
-    printf 'compared %s\n' "${linked[@]}"
+    [ ${#linked[@]} -eq 0 ] || printf 'compared %s\n' "${linked[@]}"
     echo "report in $cmp, curves in $SNAPSHOT/compare"
     exit 0
     ;;
