@@ -280,8 +280,8 @@ impl Agent {
 
     /// At an episode end: fits again, from every state `replays` hold, the dimensions of the
     /// state normaliser that the prefill did not scale ([`StateNorm::refit_from`]), when the
-    /// config asks for it
-    /// ([`UpdateConfig::refit_unscaled_states`]). Returns whether anything was fitted.
+    /// config asks for it ([`UpdateConfig::refit_unscaled_states`]). Returns whether anything
+    /// was fitted.
     pub fn refit_state_norm(&mut self, replays: &[Replay]) -> bool {
         if !self.cfg.refit_unscaled_states {
             return false;
