@@ -302,32 +302,25 @@ impl Replay {
     /// Per-dimension sums `(Σx, Σx², n)` of the stored state observations (for the agent's
     /// state normaliser); empty sums when the layout has no state.
     pub fn state_sums(&self) -> StateSums {
-        let d = self.layout.state_dim;
-        let (mut s, mut s2) = (vec![0f64; d], vec![0f64; d]);
-        if d == 0 {
-            return (s, s2, 0);
-        }
-        let n = self.cols.states.len() / d;
-        for row in self.cols.states.chunks_exact(d) {
-            for (i, &x) in row.iter().enumerate() {
-                s[i] += f64::from(x);
-                s2[i] += f64::from(x) * f64::from(x);
-            }
-        }
-        (s, s2, n as u64)
+        self.state_sums_where(|_| true)
     }
 
     /// [`Replay::state_sums`] over the stored episode starts only (rows with `is_first`): the
     /// environment's reset distribution, which no policy moves.
     pub fn start_state_sums(&self) -> StateSums {
+        self.state_sums_where(|slot| self.cols.first[slot] != 0)
+    }
+
+    /// [`Replay::state_sums`] over the stored rows whose slot `keep` accepts.
+    fn state_sums_where(&self, keep: impl Fn(usize) -> bool) -> StateSums {
         let d = self.layout.state_dim;
         let (mut s, mut s2) = (vec![0f64; d], vec![0f64; d]);
         if d == 0 {
             return (s, s2, 0);
         }
         let mut n = 0u64;
-        for (row, &first) in self.cols.states.chunks_exact(d).zip(&self.cols.first) {
-            if first == 0 {
+        for (slot, row) in self.cols.states.chunks_exact(d).enumerate() {
+            if !keep(slot) {
                 continue;
             }
             n += 1;
