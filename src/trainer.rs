@@ -29,7 +29,7 @@ mod rundir;
 
 use config::make_env;
 pub use config::{env_spec, RunConfig, RESUME_SAFE};
-pub use eval::EvalReport;
+pub use eval::{EpisodeTrace, EvalReport};
 use rundir::{append_metrics, rotate_metrics, store, truncate_metrics};
 
 /// The counters and RNG streams of a run, saved with each checkpoint.

@@ -153,6 +153,46 @@ fn evaluation_in_any_policy_mode_leaves_training_as_it_was() {
     let _ = std::fs::remove_dir_all(&b);
 }
 
+/// `evaluate_traced` plays the same held-out episodes as `evaluate_with`, and each trace is
+/// the episode as played: one state more than actions, rewards that sum to the return, the
+/// env's state width and action width, and the same traces on a second call.
+#[test]
+fn traced_evaluation_records_the_episodes_it_scores() {
+    use girl::episode::PolicyMode;
+    let dir = tmp("traced");
+    let mut t = Trainer::open(&dir, tiny("native/reacher", Preset::Girl, 400))
+        .unwrap()
+        .quiet();
+    t.run().unwrap();
+    for mode in [PolicyMode::Greedy, PolicyMode::Random] {
+        let plain = t.evaluate_with(3, mode).unwrap();
+        let (m, traces) = t.evaluate_traced(3, mode).unwrap();
+        assert_eq!(plain, m, "{mode:?}");
+        assert_eq!(traces.len(), 3);
+        for (e, tr) in traces.iter().enumerate() {
+            assert_eq!((tr.task, tr.episode), (0, e));
+            assert!(tr.length > 0);
+            assert_eq!(tr.actions.len(), tr.length);
+            assert_eq!(tr.rewards.len(), tr.length);
+            assert_eq!(tr.states.len(), tr.length + 1);
+            let sum: f64 = tr.rewards.iter().sum();
+            assert!(
+                (sum - tr.ret).abs() < 1e-9 * (1.0 + tr.ret.abs()),
+                "{sum} vs {}",
+                tr.ret
+            );
+            assert_eq!(tr.ret, m[&format!("return_task0_ep{e}")]);
+            let widths = (tr.states[0].len(), tr.actions[0].len());
+            assert!(widths.0 > 0 && widths.1 > 0, "{widths:?}");
+            assert!(tr.states.iter().all(|s| s.len() == widths.0));
+            assert!(tr.actions.iter().all(|a| a.len() == widths.1));
+        }
+        let (_, again) = t.evaluate_traced(3, mode).unwrap();
+        assert_eq!(traces, again, "{mode:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The largest difference between two runs' weights, tensor by tensor, relative to the
 /// tensor's largest magnitude, and the tensor it is in.
 fn worst_difference(a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)]) -> (f64, String) {

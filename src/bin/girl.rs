@@ -33,6 +33,11 @@ enum Command {
         /// collects) or uniform random ones, on the same held-out episode seeds.
         #[arg(long, value_enum, default_value_t = EvalPolicy::Greedy)]
         policy: EvalPolicy,
+        /// Also write every episode as it was played to this file, one JSON object per line
+        /// (task, episode, return, length, success, and the unnormalised `states`, `actions`
+        /// and `rewards`; frames are not kept), written atomically.
+        #[arg(long)]
+        record: Option<PathBuf>,
     },
     /// Report what is installed (Python side, GL backends) and how to fix what is missing.
     Doctor,
@@ -163,6 +168,7 @@ fn main() -> Result<()> {
             run_dir,
             episodes,
             policy,
+            record,
         } => {
             let mut t = Trainer::resume(&run_dir)
                 .with_context(|| format!("opening run directory {}", run_dir.display()))?;
@@ -171,7 +177,20 @@ fn main() -> Result<()> {
                 EvalPolicy::Sample => PolicyMode::Explore,
                 EvalPolicy::Random => PolicyMode::Random,
             };
-            let m = t.evaluate_with(episodes, mode)?;
+            let m = match record {
+                None => t.evaluate_with(episodes, mode)?,
+                Some(path) => {
+                    let (m, traces) = t.evaluate_traced(episodes, mode)?;
+                    let mut lines = Vec::new();
+                    for trace in &traces {
+                        serde_json::to_writer(&mut lines, trace)?;
+                        lines.push(b'\n');
+                    }
+                    girl::fsio::atomic_write(&path, &lines)?;
+                    eprintln!("{} episodes written to {}", traces.len(), path.display());
+                    m
+                }
+            };
             println!("{}", serde_json::to_string_pretty(&m)?);
         }
         Command::Doctor => {

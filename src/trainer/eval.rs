@@ -1,15 +1,18 @@
 //! Evaluation: held-out episodes with the actor's mode through the one episode driver, their
-//! metrics through an [`Evaluator`], and DFM on the held-out episodes. Nothing here touches the
-//! training replay or the training RNG streams.
+//! metrics through an [`Evaluator`], and DFM on the held-out episodes; on request each episode
+//! as it was played ([`EpisodeTrace`]). Nothing here touches the training replay or the
+//! training RNG streams.
 
 use std::collections::BTreeMap;
 
 use girl_rssm::RollGrounding;
 use girl_traits::{ensure_finite, Episode, Error as TraitsError, Evaluator, Metrics, Noise};
 
+use serde::{Deserialize, Serialize};
+
 use super::rundir::store;
 use super::Trainer;
-use crate::episode::{run_episode, EpisodeOutcome, PolicyMode};
+use crate::episode::{run_episode, EpisodeOutcome, PolicyMode, Transition};
 use crate::replay::{Replay, ReplayConfig};
 use crate::Result;
 
@@ -63,6 +66,56 @@ impl Evaluator for EvalReport {
     }
 }
 
+/// One held-out evaluation episode as it was played: the env's state vectors (the reset's
+/// first, so one more than the actions), the actions and the rewards, unnormalised. Frames are
+/// not kept.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeTrace {
+    /// The task's index in the run.
+    pub task: usize,
+    /// The episode's index among the task's evaluation episodes (its held-out seed).
+    pub episode: usize,
+    /// The undiscounted return.
+    #[serde(rename = "return")]
+    pub ret: f64,
+    /// Env steps taken.
+    pub length: usize,
+    /// Whether the env reported success; `None` when it never reports it.
+    pub success: Option<bool>,
+    /// The state vector after the reset and after every step (`length + 1` of them); empty
+    /// for a pixel-only env.
+    pub states: Vec<Vec<f32>>,
+    /// The action of every step.
+    pub actions: Vec<Vec<f32>>,
+    /// The reward of every step.
+    pub rewards: Vec<f64>,
+}
+
+impl EpisodeTrace {
+    fn new(task: usize, episode: usize) -> Self {
+        Self {
+            task,
+            episode,
+            ret: 0.0,
+            length: 0,
+            success: None,
+            states: Vec::new(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+        }
+    }
+
+    fn push(&mut self, t: &Transition<'_>) {
+        if let Some(s) = &t.obs.state {
+            self.states.push(s.clone());
+        }
+        if !t.first {
+            self.actions.push(t.action.to_vec());
+            self.rewards.push(t.reward);
+        }
+    }
+}
+
 impl Trainer {
     /// Runs `episodes` evaluation episodes per task with the policy's mode, and DFM on the
     /// first episode of each task (held out: never in the replay): `dfm` as eq:dfm defines it
@@ -76,7 +129,19 @@ impl Trainer {
     /// actions (`Random`, the floor), on the same held-out episode seeds. Training's random
     /// streams and the actor's state are left as they were.
     pub fn evaluate_with(&mut self, episodes: usize, policy: PolicyMode) -> Result<Metrics> {
-        self.set_aside(|t| t.evaluate_inner(episodes, policy))
+        self.set_aside(|t| t.evaluate_inner(episodes, policy, None))
+    }
+
+    /// [`Trainer::evaluate_with`], and every episode as it was played, task-major (the same
+    /// episodes, seeds and metrics).
+    pub fn evaluate_traced(
+        &mut self,
+        episodes: usize,
+        policy: PolicyMode,
+    ) -> Result<(Metrics, Vec<EpisodeTrace>)> {
+        let mut traces = Vec::with_capacity(episodes * self.envs.len());
+        let m = self.set_aside(|t| t.evaluate_inner(episodes, policy, Some(&mut traces)))?;
+        Ok((m, traces))
     }
 
     /// Runs `f` on held-out episodes and puts training's acting state (its random streams,
@@ -88,15 +153,28 @@ impl Trainer {
         out
     }
 
-    fn evaluate_inner(&mut self, episodes: usize, policy: PolicyMode) -> Result<Metrics> {
+    fn evaluate_inner(
+        &mut self,
+        episodes: usize,
+        policy: PolicyMode,
+        mut traces: Option<&mut Vec<EpisodeTrace>>,
+    ) -> Result<Metrics> {
         let tasks = self.envs.len();
         let mut played = Vec::new();
         // eq:dfm's (the prior on the real c_t) and imagination's (on Ψ(h)): (sum, count)
         let (mut dfm, mut imagined) = ((0.0, 0.0), (0.0, 0.0));
         for task in 0..tasks {
             for ep in 0..episodes {
-                let (held, outcome) = self.held_out_episode(task, task * episodes + ep, policy)?;
+                let mut trace = traces.is_some().then(|| EpisodeTrace::new(task, ep));
+                let (held, outcome) =
+                    self.held_out_episode(task, task * episodes + ep, policy, trace.as_mut())?;
                 played.push(outcome.episode(task));
+                if let (Some(all), Some(mut trace)) = (traces.as_deref_mut(), trace) {
+                    trace.ret = outcome.ret;
+                    trace.length = outcome.length;
+                    trace.success = outcome.success;
+                    all.push(trace);
+                }
                 if ep == 0 {
                     let both = [RollGrounding::Real, RollGrounding::Semantic];
                     let h = self.cfg.dfm_horizon;
@@ -122,13 +200,15 @@ impl Trainer {
     }
 
     /// Evaluation episode `index` of `task` with `policy`'s actions, held out (never in the
-    /// training replay): the episode as a replay of its own, and its outcome. Random actions
-    /// draw from a stream of the episode's own seed, not from training's.
+    /// training replay): the episode as a replay of its own, and its outcome; `trace`, when
+    /// given, gets every step as played. Random actions draw from a stream of the episode's own
+    /// seed, not from training's.
     fn held_out_episode(
         &mut self,
         task: usize,
         index: usize,
         policy: PolicyMode,
+        mut trace: Option<&mut EpisodeTrace>,
     ) -> Result<(Replay, EpisodeOutcome)> {
         let seed = self.episode_seed(u64::MAX / 2 + index as u64);
         let layout = *self.agent.layout();
@@ -150,6 +230,9 @@ impl Trainer {
             actions.rng(),
             |agent, t| {
                 store(agent, &mut held, task, t)?;
+                if let Some(trace) = trace.as_deref_mut() {
+                    trace.push(t);
+                }
                 Ok(policy)
             },
         )?;
@@ -174,7 +257,7 @@ impl Trainer {
             .into());
         }
         self.set_aside(|t| {
-            let (held, outcome) = t.held_out_episode(task, episode, PolicyMode::Greedy)?;
+            let (held, outcome) = t.held_out_episode(task, episode, PolicyMode::Greedy, None)?;
             let preds = t
                 .agent
                 .replay_open_loop(&held, task, horizon, groundings)?
@@ -210,7 +293,7 @@ impl Trainer {
             for task in 0..t.envs.len() {
                 for ep in 0..episodes {
                     let (held, _) =
-                        t.held_out_episode(task, task * episodes + ep, PolicyMode::Greedy)?;
+                        t.held_out_episode(task, task * episodes + ep, PolicyMode::Greedy, None)?;
                     let Some(d) = t.agent.replay_dfm(&held, task, longest)? else {
                         continue;
                     };
