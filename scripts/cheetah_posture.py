@@ -2,7 +2,7 @@
 """What a cheetah-run policy does on each evaluation episode, from `girl eval --record FILE`.
 
     python3 scripts/cheetah_posture.py TRACES.jsonl [--json OUT.json]
-    python3 scripts/cheetah_posture.py --replay RUN_DIR   # the training episodes in the replay
+    .venv/bin/python scripts/cheetah_posture.py --replay RUN_DIR   # training episodes (numpy)
 
 DMC cheetah-run's state is `position` (rootz, rooty, bthigh, bshin, bfoot, fthigh, fshin,
 ffoot; rootx is left out) then `velocity` (rootx, rootz, rooty, then the six joints), so
@@ -12,58 +12,33 @@ return, the mean speed, the share of steps with the torso past a quarter turn (|
 on its back or its nose), the step it first got there, and the pitch at the end. With
 `--replay` it reads the run's replay chunks instead (the training episodes the replay still
 holds, played with the actor's samples) and counts, per 10⁴ env steps, the episodes that turned
-past a quarter turn and their mean return. Plain Python, no packages.
+past a quarter turn and their mean return (with numpy: scripts/replay_chunks.py reads the
+chunks). The traces need plain Python only.
 """
 import argparse
-import array
-import glob
 import json
 import math
-import os
-import struct
 import sys
 from collections import defaultdict
-
-
-def read_chunk(path):
-    """A replay chunk's first row, states (rows of 17), rewards and reset flags."""
-    with open(path, "rb") as f:
-        b = f.read()
-    n = struct.unpack("<Q", b[:8])[0]
-    header = json.loads(b[8:8 + n])
-    first_row = json.loads(header["__metadata__"]["girl"])["first_row"]
-
-    def tensor(name, code):
-        lo, hi = header[name]["data_offsets"]
-        a = array.array(code)
-        a.frombytes(b[8 + n + lo:8 + n + hi])
-        if sys.byteorder != "little":
-            a.byteswap()
-        return a, header[name]["shape"]
-
-    states, shape = tensor("states", "f")
-    if shape[1] != 17:
-        raise SystemExit(f"{path}: states of width {shape[1]}, not cheetah-run's 17")
-    rewards, _ = tensor("rewards", "f")
-    first, _ = tensor("first", "B")
-    rows = [states[i * 17:(i + 1) * 17] for i in range(shape[0])]
-    return first_row, rows, list(rewards), list(first)
 
 
 def replay_episodes(run_dir):
     """Every whole training episode in the run's replay: (env step at its start, return,
     whether the torso turned past a quarter turn)."""
-    paths = sorted(glob.glob(os.path.join(run_dir, "replay", "task-0", "chunk-*.safetensors")))
-    paths += sorted(glob.glob(os.path.join(run_dir, "replay", "task-0", "tail-*.safetensors")))
+    from replay_chunks import files, read  # numpy: only this mode needs it
+
+    paths = files(run_dir)
     if not paths:
         raise SystemExit(f"{run_dir}: no replay chunks under replay/task-0")
     start, states, rewards, first = None, [], [], []
     for p in paths:
-        row, s, r, f = read_chunk(p)
-        start = row if start is None else start
-        states += s
-        rewards += r
-        first += f
+        meta, d = read(p)
+        if d["states"].shape[1] != 17:
+            raise SystemExit(f"{p}: states of width {d['states'].shape[1]}, not cheetah-run's 17")
+        start = meta["first_row"] if start is None else start
+        states += d["states"].tolist()
+        rewards += d["rewards"].tolist()
+        first += d["first"].tolist()
     resets = [i for i, f in enumerate(first) if f] + [len(first)]
     out = []
     for a, b in zip(resets, resets[1:]):

@@ -7,38 +7,21 @@ against the std its checkpoint holds, the rule `std over the starts > fitted std
 
 Prints per run the episode starts read, the largest ratio start-spread / fitted std seen at any
 episode end, and the dimensions that ratio put above 1. It needs only numpy (the safetensors
-chunks are read by hand). Run it on a run written before the refit to see what the refit would
+chunks are read by hand, scripts/replay_chunks.py). Run it on a run written before the refit to see what the refit would
 have changed; on a run written after, the checkpoint's std already holds the refit's values.
 """
-import glob
 import json
-import struct
 import sys
 
 import numpy as np
 
-DTYPES = {"F32": np.float32, "U8": np.uint8, "U32": np.uint32, "F16": np.float16}
-
-
-def load(path):
-    raw = open(path, "rb").read()
-    (n,) = struct.unpack("<Q", raw[:8])
-    header = json.loads(raw[8 : 8 + n])
-    out = {}
-    for key, v in header.items():
-        if key == "__metadata__":
-            continue
-        s, e = v["data_offsets"]
-        out[key] = np.frombuffer(raw[8 + n + s : 8 + n + e], dtype=DTYPES[v["dtype"]]).reshape(v["shape"])
-    return out
+from replay_chunks import files, read
 
 
 def check(run):
-    files = sorted(glob.glob(f"{run}/replay/task-0/chunk-*.safetensors"))
-    files += sorted(glob.glob(f"{run}/replay/task-0/tail-*.safetensors"))[-1:]
     states, first = [], []
-    for f in files:
-        d = load(f)
+    for f in files(run):
+        _, d = read(f)
         flags = d["first"].reshape(-1)
         states.append(d["states"].reshape(len(flags), -1))
         first.append(flags)
