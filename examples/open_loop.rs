@@ -1,10 +1,10 @@
 //! Open-loop predictions of a trained world model against a real episode: the learner's view
 //! of "does the model predict what happens", for runs that learn slower than they should.
 //!
-//! A held-out greedy episode of the run's newest checkpoint; after a 5-step observed prefix the
-//! prior is rolled on the episode's real actions for `--horizon` steps, once conditioned on the
-//! real grounding `c_t` (eq:dfm) and once on the semantic head's `Ψ(h_t)` (what imagination
-//! uses), and decoded to rewards and states beside the real ones.
+//! A held-out greedy episode of the run's newest checkpoint; after an observed prefix (5 steps,
+//! or `--prefix`) the prior is rolled on the episode's real actions for `--horizon` steps, once
+//! conditioned on the real grounding `c_t` (eq:dfm) and once on the semantic head's `Ψ(h_t)`
+//! (what imagination uses), and decoded to rewards and states beside the real ones.
 //!
 //! ```sh
 //! cargo run --release --features gymnasium --example open_loop -- \
@@ -31,7 +31,12 @@ struct Args {
     /// The run directory (with a checkpoint).
     #[arg(long)]
     run: PathBuf,
-    /// Steps rolled open-loop after the 5-step prefix.
+    /// Observed steps before the roll: it starts from the filtering posterior at step
+    /// `prefix − 1` (a prefix just before an event of the episode asks whether the model
+    /// predicts it from there).
+    #[arg(long, default_value_t = girl::agent::OPEN_LOOP_PREFIX)]
+    prefix: usize,
+    /// Steps rolled open-loop after the prefix (at most to the episode's end).
     #[arg(long, default_value_t = 50)]
     horizon: usize,
     /// State dimensions plotted (the first N).
@@ -119,7 +124,7 @@ fn main() -> Result<()> {
     // imagination conditions on Ψ(h) in every preset (for a learned constant c it regresses
     // the constant)
     let groundings = [RollGrounding::Real, RollGrounding::Semantic];
-    let (preds, ret) = t.open_loop(a.task, a.episode, a.horizon, &groundings)?;
+    let (preds, ret) = t.open_loop_from(a.task, a.episode, a.prefix, a.horizon, &groundings)?;
     let out = a.out.clone().unwrap_or_else(|| a.run.join("open_loop"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let env = t.config().env.clone();
@@ -191,7 +196,7 @@ fn main() -> Result<()> {
         let preds = if ep == 0 {
             preds.clone()
         } else {
-            t.open_loop(a.task, a.episode + ep, a.horizon, &groundings)?
+            t.open_loop_from(a.task, a.episode + ep, a.prefix, a.horizon, &groundings)?
                 .0
         };
         for (k, p) in preds.iter().enumerate() {

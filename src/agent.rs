@@ -20,7 +20,7 @@ use crate::replay::{Batch, Replay, StepLayout};
 use crate::Result;
 
 mod prepare;
-pub use prepare::OpenLoopPrediction;
+pub use prepare::{OpenLoopPrediction, OPEN_LOOP_PREFIX};
 mod update;
 
 /// Settings of one training update that are not the parts' own.
@@ -44,6 +44,12 @@ pub struct UpdateConfig {
     /// prefill did not scale ([`StateNorm::refit`]: constant in it, or spread wider over the
     /// episode starts); false keeps the prefill's fit for the run. True.
     pub refit_unscaled_states: bool,
+    /// With `refit_unscaled_states`, also fit again the dimensions a policy drives past the
+    /// clip on more than 1% of a finished episode's states ([`StateNorm::saturated`]; a running
+    /// cheetah's speed, a swung-up pole's angle). True; a config written before this field
+    /// reads as false, so a resumed run keeps the rule it started with.
+    #[serde(default)]
+    pub refit_saturated_states: bool,
 }
 
 impl Default for UpdateConfig {
@@ -56,6 +62,7 @@ impl Default for UpdateConfig {
             intrinsic_eig: EigEstimator::Bhattacharyya,
             normalise_states: true,
             refit_unscaled_states: true,
+            refit_saturated_states: true,
         }
     }
 }
@@ -280,16 +287,22 @@ impl Agent {
 
     /// At an episode end: fits again, from every state `replays` hold, the dimensions of the
     /// state normaliser that the prefill did not scale ([`StateNorm::refit_from`]), when the
-    /// config asks for it ([`UpdateConfig::refit_unscaled_states`]). Returns whether anything
-    /// was fitted.
-    pub fn refit_state_norm(&mut self, replays: &[Replay]) -> bool {
+    /// config asks for it ([`UpdateConfig::refit_unscaled_states`]); `episode` is the finished
+    /// episode's raw states (`[T, state_dim]`), tested for saturation when
+    /// [`UpdateConfig::refit_saturated_states`] is on. Returns whether anything was fitted.
+    pub fn refit_state_norm(&mut self, replays: &[Replay], episode: &[f32]) -> bool {
         if !self.cfg.refit_unscaled_states {
             return false;
         }
+        let episode = if self.cfg.refit_saturated_states {
+            episode
+        } else {
+            &[]
+        };
         match &mut self.state_norm {
             Some(n) => {
                 let refs: Vec<&Replay> = replays.iter().collect();
-                n.refit_from(&refs)
+                n.refit_from(&refs, episode)
             }
             None => false,
         }
@@ -360,6 +373,15 @@ impl Agent {
             noise: self.noise.state(),
             policy_noise: self.policy_noise.state(),
         })
+    }
+
+    /// Sets both acting streams to ones drawn from `seed` alone, so that what acting does next
+    /// (the posterior's samples, the policy's) depends on `seed` and not on what was played
+    /// before: a held-out evaluation episode is then the same whichever episodes came before
+    /// it (the streams are [`Agent::streams`], to set aside around it).
+    pub fn seed_streams(&mut self, seed: u64) {
+        self.noise = Noise::new(seed ^ 0x6f62_7365_7276_6521);
+        self.policy_noise = Noise::new(seed ^ 0x706f_6c69_6379_2121);
     }
 
     /// Restores [`Agent::streams`].

@@ -15,8 +15,17 @@
 //! end ([`StateNorm::refit_from`]) a dimension whose spread over the stored episode starts, the
 //! environment's reset distribution that no policy moves, is wider than its fitted std, or whose
 //! prefill spread was below the floor, joins [`StateNorm::refit`], and the listed dimensions are
-//! fitted again on the whole replay. The others stay as the prefill fixed them: a policy that
-//! only drives a state further than random actions did (a running cheetah's speed) lists nothing.
+//! fitted again on the whole replay.
+//!
+//! A dimension the policy drives past the clip is fitted again too. The prefill's random actions
+//! barely move some states that a learned policy drives far (a running cheetah's forward speed,
+//! fitted to a std of 0.33 m/s, is past the clip at 3.2 m/s on about 90% of its steps at 10⁵ env
+//! steps; a swung-up cart-pole's `cos` of the pole angle, fitted hanging down, is past it before
+//! the pole is horizontal). Past the clip the world model cannot tell values apart, and the
+//! reward these tasks pay turns on exactly those states. So a dimension past the clip on more
+//! than [`StateNorm::SATURATED`] of a finished episode's states joins [`StateNorm::refit`] as
+//! well ([`StateNorm::saturated`]). A dimension the policy keeps within the clip stays as the
+//! prefill fixed it.
 
 use serde::{Deserialize, Serialize};
 
@@ -30,9 +39,10 @@ pub struct StateNorm {
     /// Per-dimension standard deviation, at least [`StateNorm::MIN_STD`].
     pub std: Vec<f32>,
     /// The dimensions the prefill did not scale, ascending: spread below [`StateNorm::MIN_STD`]
-    /// in the data of the first fit, or over the episode starts wider than the fitted std.
-    /// [`StateNorm::refit_from`] fits them again (empty in a checkpoint written before this
-    /// field).
+    /// in the data of the first fit, over the episode starts wider than the fitted std, or
+    /// (with `refit_saturated`) past the clip on more than [`StateNorm::SATURATED`] of an
+    /// episode's states. [`StateNorm::refit_from`] fits them again (empty in a checkpoint
+    /// written before this field).
     #[serde(default)]
     pub refit: Vec<usize>,
 }
@@ -43,6 +53,8 @@ impl StateNorm {
     pub const MIN_STD: f32 = 1e-2;
     /// Normalised values are clipped to ±CLIP.
     pub const CLIP: f32 = 10.0;
+    /// The share of an episode's states past the clip above which a dimension is fitted again.
+    pub const SATURATED: f64 = 0.01;
 
     /// Fits mean and std over every stored state of the replays; `None` when they hold no
     /// states (pixel-only layouts) or no steps.
@@ -58,23 +70,51 @@ impl StateNorm {
         Some(Self { mean, std, refit })
     }
 
+    /// The dimensions past the clip (before it is applied) on more than
+    /// [`StateNorm::SATURATED`] of `rows` (raw states, `dim()` values each), ascending; none
+    /// when `rows` is empty or not a whole number of states.
+    pub fn saturated(&self, rows: &[f32]) -> Vec<usize> {
+        let d = self.dim();
+        if d == 0 || rows.is_empty() || rows.len() % d != 0 {
+            return Vec::new();
+        }
+        let mut past = vec![0usize; d];
+        for row in rows.chunks_exact(d) {
+            for (i, (&x, n)) in row.iter().zip(past.iter_mut()).enumerate() {
+                if ((x - self.mean[i]) / self.std[i]).abs() > Self::CLIP {
+                    *n += 1;
+                }
+            }
+        }
+        let count = (rows.len() / d) as f64;
+        past.iter()
+            .enumerate()
+            .filter(|(_, &n)| n as f64 > Self::SATURATED * count)
+            .map(|(i, _)| i)
+            .collect()
+    }
+
     /// At an episode end: lists the dimensions whose spread over the episode starts in
-    /// `replays` is wider than their fitted std, then fits every listed dimension of
+    /// `replays` is wider than their fitted std, and those past the clip on more than
+    /// [`StateNorm::SATURATED`] of `episode` (the finished episode's raw states, `dim()` values
+    /// each; empty to skip that test), then fits every listed dimension of
     /// [`StateNorm::refit`] again on every state `replays` hold (the floor kept), the others
     /// unchanged. Returns whether anything was fitted: false when no dimension is listed, the
     /// replays hold no states, or their dimension is not this one's.
-    pub fn refit_from(&mut self, replays: &[&Replay]) -> bool {
+    pub fn refit_from(&mut self, replays: &[&Replay], episode: &[f32]) -> bool {
         let d = self.dim();
+        let mut listed = self.saturated(episode);
         if let Some((_, starts)) = Self::moments_of(replays, Replay::start_state_sums) {
             if starts.len() == d {
-                for (i, &s) in starts.iter().enumerate() {
-                    if s > self.std[i] && !self.refit.contains(&i) {
-                        self.refit.push(i);
-                    }
-                }
-                self.refit.sort_unstable();
+                listed.extend((0..d).filter(|&i| starts[i] > self.std[i]));
             }
         }
+        for i in listed {
+            if !self.refit.contains(&i) {
+                self.refit.push(i);
+            }
+        }
+        self.refit.sort_unstable();
         if self.refit.is_empty() {
             return false;
         }
@@ -208,7 +248,7 @@ mod tests {
         norm.apply(&mut x);
         assert_eq!(x[1], -StateNorm::CLIP);
         // four episodes with four goals: the goal's scale comes from them
-        assert!(norm.refit_from(&[&goal_task(4)]));
+        assert!(norm.refit_from(&[&goal_task(4)], &[]));
         let m = GOALS.iter().sum::<f32>() / 4.0;
         let sd = (GOALS.iter().map(|g| (g - m) * (g - m)).sum::<f32>() / 4.0).sqrt();
         assert!((norm.mean[1] - m).abs() < 1e-5, "{} vs {m}", norm.mean[1]);
@@ -233,24 +273,68 @@ mod tests {
             "{}",
             norm.std[1]
         );
-        assert!(norm.refit_from(&[&replay_of(4, 100, state)]));
+        assert!(norm.refit_from(&[&replay_of(4, 100, state)], &[]));
         assert_eq!(norm.refit, vec![1]);
         assert!(norm.std[1] > 0.2, "{}", norm.std[1]);
     }
 
+    /// The last episode's states of `r`, raw, `len` rows of 2 (the same as a window's).
+    fn last_episode(r: &Replay, len: usize) -> Vec<f32> {
+        let states = r.recent_states(len);
+        assert_eq!(states, r.window(r.len() - len, len).unwrap().states);
+        states
+    }
+
     #[test]
-    fn a_policy_that_drives_a_state_further_than_the_prefill_refits_nothing() {
-        // every episode starts at rest; later episodes move dimension 0 ten times further
+    fn a_policy_that_drives_a_state_further_within_the_clip_refits_nothing() {
+        // every episode starts at rest; later episodes move dimension 0 five times further
+        // than the prefill (std 0.71): at most 7 std, inside the clip
         let prefill = replay_of(1, 100, |_, t| [(t as f32 * 0.3).sin(), (t as f32).cos()]);
         let mut norm = StateNorm::fit(&[&prefill]).unwrap();
         assert!(norm.refit.is_empty());
         let before = norm.clone();
         let later = replay_of(4, 100, |e, t| {
+            let reach = if e == 0 { 1.0 } else { 5.0 };
+            [reach * (t as f32 * 0.3).sin(), (t as f32).cos()]
+        });
+        assert!(norm.saturated(&last_episode(&later, 100)).is_empty());
+        assert!(!norm.refit_from(&[&later], &last_episode(&later, 100)));
+        assert_eq!(norm, before);
+    }
+
+    #[test]
+    fn a_state_the_policy_drives_past_the_clip_is_fitted_again() {
+        // later episodes move dimension 0 to 14 prefill stds (a running cheetah's speed): past
+        // the clip on about half their steps, so the world model would see it saturated
+        let prefill = replay_of(1, 100, |_, t| [(t as f32 * 0.3).sin(), (t as f32).cos()]);
+        let mut norm = StateNorm::fit(&[&prefill]).unwrap();
+        let held = (norm.mean[1], norm.std[1]);
+        let later = replay_of(4, 100, |e, t| {
             let reach = if e == 0 { 1.0 } else { 10.0 };
             [reach * (t as f32 * 0.3).sin(), (t as f32).cos()]
         });
-        assert!(!norm.refit_from(&[&later]));
-        assert_eq!(norm, before);
+        let episode = last_episode(&later, 100);
+        let mut x = [10.0, 0.0];
+        norm.apply(&mut x);
+        assert_eq!(x[0], StateNorm::CLIP, "saturated before the refit");
+        assert_eq!(norm.saturated(&episode), vec![0]);
+        // without the episode's states only the starts are tested: nothing is listed
+        assert!(!norm.clone().refit_from(&[&later], &[]));
+        assert!(norm.refit_from(&[&later], &episode));
+        assert_eq!(norm.refit, vec![0]);
+        let mut x = [10.0, 0.0];
+        norm.apply(&mut x);
+        assert!(x[0] < 2.5, "{}", x[0]);
+        // the dimension within the clip stays as the prefill fixed it
+        assert_eq!((norm.mean[1], norm.std[1]), held);
+        // a short or ragged slice tests nothing
+        assert!(norm.saturated(&episode[..3]).is_empty());
+        // one state past the clip in a hundred is not saturation; two are
+        let mut few = vec![0.0f32; 200];
+        few[0] = 1e3;
+        assert!(norm.saturated(&few).is_empty());
+        few[2] = 1e3;
+        assert_eq!(norm.saturated(&few), vec![0]);
     }
 
     #[test]
@@ -268,7 +352,7 @@ mod tests {
             refit: vec![2],
         };
         let before = norm.clone();
-        assert!(!norm.refit_from(&[&goal_task(2)]));
+        assert!(!norm.refit_from(&[&goal_task(2)], &[0.0; 9]));
         assert_eq!(norm, before);
     }
 }

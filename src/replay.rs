@@ -305,6 +305,23 @@ impl Replay {
         self.state_sums_where(|_| true)
     }
 
+    /// The state observations of the newest `n` stored rows (at most [`Replay::len`]), oldest
+    /// first, `[n, state_dim]` (raw, as pushed); empty when the layout has no state.
+    pub fn recent_states(&self, n: usize) -> Vec<f32> {
+        let d = self.layout.state_dim;
+        if d == 0 {
+            return Vec::new();
+        }
+        let n = n.min(self.len()) as u64;
+        let cap = self.config.capacity as u64;
+        let mut out = Vec::with_capacity(n as usize * d);
+        for row in self.total - n..self.total {
+            let s = (row % cap) as usize;
+            out.extend_from_slice(&self.cols.states[s * d..(s + 1) * d]);
+        }
+        out
+    }
+
     /// [`Replay::state_sums`] over the stored episode starts only (rows with `is_first`): the
     /// environment's reset distribution, which no policy moves.
     pub fn start_state_sums(&self) -> StateSums {

@@ -85,6 +85,27 @@ fn windows_are_consecutive_and_flag_their_first_step() {
     }
 }
 
+/// The newest rows' states, across the ring's wrap, capped at what is stored.
+#[test]
+fn recent_states_are_the_newest_rows_oldest_first() {
+    let mut r = Replay::new(layout(), cfg(100)).unwrap();
+    assert!(r.recent_states(5).is_empty());
+    for g in 0..250 {
+        push(&mut r, g);
+    }
+    let s = r.recent_states(4);
+    assert_eq!(s.len(), 4 * 3);
+    for (i, g) in (246..250).enumerate() {
+        assert_eq!(
+            &s[i * 3..i * 3 + 3],
+            &[g as f32, g as f32 + 0.5, -(g as f32)]
+        );
+    }
+    let all = r.recent_states(1_000);
+    assert_eq!(all.len(), 100 * 3, "at most the stored rows");
+    assert_eq!(all[0], 150.0);
+}
+
 #[test]
 fn bad_steps_and_budgets_are_errors() {
     let mut r = Replay::new(layout(), cfg(10)).unwrap();

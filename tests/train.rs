@@ -159,6 +159,7 @@ fn evaluation_in_any_policy_mode_leaves_training_as_it_was() {
 #[test]
 fn traced_evaluation_records_the_episodes_it_scores() {
     use girl::episode::PolicyMode;
+    use girl_rssm::RollGrounding;
     let dir = tmp("traced");
     let mut t = Trainer::open(&dir, tiny("native/reacher", Preset::Girl, 400))
         .unwrap()
@@ -189,6 +190,14 @@ fn traced_evaluation_records_the_episodes_it_scores() {
         }
         let (_, again) = t.evaluate_traced(3, mode).unwrap();
         assert_eq!(traces, again, "{mode:?}");
+        if mode == PolicyMode::Greedy {
+            // an episode is the same played alone (the open-loop tool plays one) as third of
+            // an evaluation: it depends on its index, not on the episodes played before it
+            for (e, tr) in traces.iter().enumerate() {
+                let (_, ret) = t.open_loop(0, e, 5, &[RollGrounding::Real]).unwrap();
+                assert_eq!(ret, tr.ret, "episode {e}");
+            }
+        }
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -891,7 +900,8 @@ fn trust_rule_overrides() {
 
 /// Open-loop predictions on a held-out episode, read-only on a saved run: one per conditioning,
 /// of the requested horizon, with the real rewards and states beside the predicted ones; the
-/// roll on Ψ(h) is not the roll on the real c_t; nothing of the run changes.
+/// roll on Ψ(h) is not the roll on the real c_t; a later prefix rolls the same episode from
+/// later on; nothing of the run changes.
 #[test]
 fn open_loop_predictions_compare_the_model_with_a_real_episode() {
     use girl_rssm::RollGrounding;
@@ -939,5 +949,27 @@ fn open_loop_predictions_compare_the_model_with_a_real_episode() {
     assert_same_weights(&before, &r.weights().unwrap());
     assert!(r.open_loop(1, 0, 30, &[RollGrounding::Real]).is_err());
     assert!(r.open_loop(0, 0, 0, &[RollGrounding::Real]).is_err());
+    // a later prefix: the same episode, the roll starting at step 20 (the default is 5)
+    let (same, _) = r
+        .open_loop_from(0, 0, 5, 30, &[RollGrounding::Real])
+        .unwrap();
+    assert_eq!(
+        same[0].state_pred, preds[0].state_pred,
+        "prefix 5 is open_loop's"
+    );
+    let (later, ret_later) = r
+        .open_loop_from(0, 0, 20, 30, &[RollGrounding::Real])
+        .unwrap();
+    assert_eq!(ret_later, ret);
+    assert_eq!(later[0].prefix, 20);
+    assert_eq!(later[0].state_real[..15], preds[0].state_real[15..]);
+    assert_eq!(later[0].reward_real[..15], preds[0].reward_real[15..]);
+    assert_ne!(later[0].state_pred[..15], preds[0].state_pred[15..]);
+    assert!(r
+        .open_loop_from(0, 0, 0, 30, &[RollGrounding::Real])
+        .is_err());
+    assert!(r
+        .open_loop_from(0, 0, 100_000, 30, &[RollGrounding::Real])
+        .is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -3,7 +3,7 @@
 //! fitted on the prefill, the grounder's pretraining), and the open-loop drift on a replay.
 
 use girl_rssm::{Observations, RollGrounding};
-use girl_traits::{FeatureCache, ObsBatch, Observation};
+use girl_traits::{Error as TraitsError, FeatureCache, ObsBatch, Observation};
 use serde::{Deserialize, Serialize};
 
 use super::Agent;
@@ -11,6 +11,9 @@ use crate::batch::{flat_positions, ground, observations, sequence_batch, single}
 use crate::normalise::StateNorm;
 use crate::replay::Replay;
 use crate::Result;
+
+/// The observed prefix of an open-loop roll and of DFM (eq:dfm): the first 5 steps.
+pub const OPEN_LOOP_PREFIX: usize = 5;
 
 /// Open-loop predictions on one episode against what happened ([`Agent::replay_open_loop`]):
 /// step `P + ℓ` of the episode for ℓ = 0..L, after the observed prefix of P = 5 steps.
@@ -119,7 +122,22 @@ impl Agent {
         horizon: usize,
         groundings: &[RollGrounding],
     ) -> Result<Option<Vec<OpenLoopPrediction>>> {
-        let Some(ep) = self.held_episode(held, horizon)? else {
+        self.replay_open_loop_from(held, task, OPEN_LOOP_PREFIX, horizon, groundings)
+    }
+
+    /// [`Agent::replay_open_loop`] after an observed prefix of `prefix` steps (≥ 1) instead of
+    /// 5: the roll starts from the filtering posterior at step `prefix − 1` and lasts
+    /// `min(horizon, length − prefix)` steps, so a roll can start just before an event of the
+    /// episode (a fall, a turn-over). `None` when the episode has fewer than `prefix + 2` steps.
+    pub fn replay_open_loop_from(
+        &self,
+        held: &Replay,
+        task: usize,
+        prefix: usize,
+        horizon: usize,
+        groundings: &[RollGrounding],
+    ) -> Result<Option<Vec<OpenLoopPrediction>>> {
+        let Some(ep) = self.held_episode(held, prefix, horizon)? else {
             return Ok(None);
         };
         let model = self.world_model().detached()?;
@@ -194,7 +212,7 @@ impl Agent {
         horizon: usize,
         groundings: &[RollGrounding],
     ) -> Result<Option<Vec<girl_rssm::Dfm>>> {
-        let Some(ep) = self.held_episode(held, horizon)? else {
+        let Some(ep) = self.held_episode(held, OPEN_LOOP_PREFIX, horizon)? else {
             return Ok(None);
         };
         let model = self.world_model();
@@ -209,11 +227,22 @@ impl Agent {
     }
 
     /// The whole episode stored in `held` as the world model reads it (normalised, grounded),
-    /// with the 5-step prefix and the horizon `min(horizon, length − 5)` of an open-loop roll
-    /// on it; `None` for an episode shorter than 7 steps.
-    fn held_episode(&self, held: &Replay, horizon: usize) -> Result<Option<HeldEpisode>> {
+    /// with the prefix and the horizon `min(horizon, length − prefix)` of an open-loop roll
+    /// on it; `None` for an episode shorter than `prefix + 2` steps.
+    fn held_episode(
+        &self,
+        held: &Replay,
+        prefix: usize,
+        horizon: usize,
+    ) -> Result<Option<HeldEpisode>> {
         let len = held.len();
-        let prefix = 5usize;
+        if prefix == 0 {
+            return Err(TraitsError::invalid(
+                "open_loop",
+                "the observed prefix needs at least one step",
+            )
+            .into());
+        }
         if len < prefix + 2 {
             return Ok(None);
         }

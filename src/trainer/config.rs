@@ -390,6 +390,22 @@ mod tests {
         set(s).unwrap_err().to_string()
     }
 
+    /// A new run tests saturation in the state normaliser's refit; a run whose config was
+    /// written before that field resumes without it, under the rule it started with.
+    #[test]
+    fn the_saturation_refit_is_on_for_new_runs_and_off_for_older_configs() {
+        let c = cfg();
+        assert!(c.agent.update.refit_saturated_states);
+        let mut json = serde_json::to_value(&c).unwrap();
+        let update = json["agent"]["update"].as_object_mut().unwrap();
+        assert_eq!(update.remove("refit_saturated_states"), Some(true.into()));
+        let old: RunConfig = serde_json::from_value(json).unwrap();
+        assert!(!old.agent.update.refit_saturated_states);
+        assert!(old.agent.update.refit_unscaled_states);
+        let off = set(&["agent.update.refit_saturated_states=false"]).unwrap();
+        assert!(!off.agent.update.refit_saturated_states);
+    }
+
     #[test]
     fn overrides_apply_and_bad_ones_are_typed_errors() {
         let c = set(&["batch=9", "agent.actor_critic.entropy=0.02"]).unwrap();

@@ -201,8 +201,9 @@ impl Trainer {
 
     /// Evaluation episode `index` of `task` with `policy`'s actions, held out (never in the
     /// training replay): the episode as a replay of its own, and its outcome; `trace`, when
-    /// given, gets every step as played. Random actions draw from a stream of the episode's own
-    /// seed, not from training's.
+    /// given, gets every step as played. Random actions, the posterior's samples and the
+    /// policy's draw from streams of the episode's own seed, not from training's, so the episode
+    /// depends only on the weights and `index`. Call it inside [`Trainer::set_aside`].
     fn held_out_episode(
         &mut self,
         task: usize,
@@ -221,6 +222,10 @@ impl Trainer {
             },
         )?;
         let mut actions = Noise::new(seed ^ 0x7a6e);
+        // the posterior's and the policy's samples from the episode's seed too, so that episode
+        // `index` is the same alone as inside an evaluation of many (callers set the streams
+        // aside)
+        self.agent.seed_streams(seed);
         let env = &mut *self.envs[task];
         let outcome = run_episode(
             env,
@@ -249,10 +254,25 @@ impl Trainer {
         horizon: usize,
         groundings: &[girl_rssm::RollGrounding],
     ) -> Result<(Vec<crate::agent::OpenLoopPrediction>, f64)> {
-        if task >= self.envs.len() || horizon == 0 {
+        let prefix = crate::agent::OPEN_LOOP_PREFIX;
+        self.open_loop_from(task, episode, prefix, horizon, groundings)
+    }
+
+    /// [`Trainer::open_loop`] after an observed prefix of `prefix` steps (≥ 1) instead of 5:
+    /// the roll starts at episode step `prefix` and lasts `min(horizon, length − prefix)`
+    /// steps. An error when the episode has fewer than `prefix + 2` steps.
+    pub fn open_loop_from(
+        &mut self,
+        task: usize,
+        episode: usize,
+        prefix: usize,
+        horizon: usize,
+        groundings: &[girl_rssm::RollGrounding],
+    ) -> Result<(Vec<crate::agent::OpenLoopPrediction>, f64)> {
+        if task >= self.envs.len() || horizon == 0 || prefix == 0 {
             return Err(TraitsError::invalid(
                 "open_loop",
-                format!("task {task} of {}, horizon {horizon}: need a task of the run and a horizon ≥ 1", self.envs.len()),
+                format!("task {task} of {}, prefix {prefix}, horizon {horizon}: need a task of the run, a prefix ≥ 1 and a horizon ≥ 1", self.envs.len()),
             )
             .into());
         }
@@ -260,11 +280,14 @@ impl Trainer {
             let (held, outcome) = t.held_out_episode(task, episode, PolicyMode::Greedy, None)?;
             let preds = t
                 .agent
-                .replay_open_loop(&held, task, horizon, groundings)?
+                .replay_open_loop_from(&held, task, prefix, horizon, groundings)?
                 .ok_or_else(|| {
                     TraitsError::invalid(
                         "open_loop",
-                        format!("the episode has {} steps, fewer than 7", held.len()),
+                        format!(
+                            "the episode has {} steps, fewer than the prefix {prefix} + 2",
+                            held.len()
+                        ),
                     )
                 })?;
             Ok((preds, outcome.ret))
