@@ -19,8 +19,8 @@
 //!
 //! A dimension the policy drives past the clip is fitted again too. The prefill's random actions
 //! barely move some states that a learned policy drives far (a running cheetah's forward speed,
-//! fitted to a std of 0.33 m/s, is past the clip at 3.2 m/s on about 90% of its steps at 10⁵ env
-//! steps; a swung-up cart-pole's `cos` of the pole angle, fitted hanging down, is past it before
+//! fitted to a std of 0.33 m/s, is past the clip at 3.2 m/s on 84% of the replay's states at
+//! 3.2·10⁵ env steps; a swung-up cart-pole's `cos` of the pole angle, fitted hanging down, is past it before
 //! the pole is horizontal). Past the clip the world model cannot tell values apart, and the
 //! reward these tasks pay turns on exactly those states. So a dimension past the clip on more
 //! than [`StateNorm::SATURATED`] of a finished episode's states joins [`StateNorm::refit`] as
@@ -40,8 +40,8 @@ pub struct StateNorm {
     pub std: Vec<f32>,
     /// The dimensions the prefill did not scale, ascending: spread below [`StateNorm::MIN_STD`]
     /// in the data of the first fit, over the episode starts wider than the fitted std, or
-    /// (with `refit_saturated`) past the clip on more than [`StateNorm::SATURATED`] of an
-    /// episode's states. [`StateNorm::refit_from`] fits them again (empty in a checkpoint
+    /// (with `UpdateConfig::refit_saturated_states`) past the clip on more than
+    /// [`StateNorm::SATURATED`] of an episode's states. [`StateNorm::refit_from`] fits them again (empty in a checkpoint
     /// written before this field).
     #[serde(default)]
     pub refit: Vec<usize>,
