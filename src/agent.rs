@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::actor_critic::ActorCritic;
 use crate::batch::single;
-use crate::normalise::StateNorm;
+use crate::normalise::{StateNorm, StateTail};
 use crate::replay::{Batch, Replay, StepLayout};
 use crate::Result;
 
@@ -44,12 +44,13 @@ pub struct UpdateConfig {
     /// prefill did not scale ([`StateNorm::refit`]: constant in it, or spread wider over the
     /// episode starts); false keeps the prefill's fit for the run. True.
     pub refit_unscaled_states: bool,
-    /// With `refit_unscaled_states`, also fit again the dimensions a policy drives past the
-    /// clip on more than 1% of a finished episode's states ([`StateNorm::saturated`]; a running
-    /// cheetah's speed, a swung-up pole's angle). True; a config written before this field
-    /// reads as false, so a resumed run keeps the rule it started with.
+    /// What a normalised state past ±10 fitted stds reads as ([`StateTail`]; a running
+    /// cheetah's speed, a swung-up pole's angle): `squash` (logarithmic past the clip, the
+    /// default), `refit` (clipped, and the dimension fitted again on the replay, with
+    /// `refit_unscaled_states`) or `clip`. A config written before this field reads as `clip`,
+    /// so a resumed run keeps the rule it started with.
     #[serde(default)]
-    pub refit_saturated_states: bool,
+    pub state_tail: StateTail,
 }
 
 impl Default for UpdateConfig {
@@ -62,7 +63,7 @@ impl Default for UpdateConfig {
             intrinsic_eig: EigEstimator::Bhattacharyya,
             normalise_states: true,
             refit_unscaled_states: true,
-            refit_saturated_states: true,
+            state_tail: StateTail::Squash,
         }
     }
 }
@@ -256,7 +257,7 @@ impl Agent {
     /// helpers below, so that they all see the same scale.
     pub(crate) fn normalise_in_place(&self, states: &mut [f32]) {
         if let Some(n) = &self.state_norm {
-            n.apply(states);
+            n.apply(states, self.cfg.state_tail);
         }
     }
 
@@ -288,13 +289,13 @@ impl Agent {
     /// At an episode end: fits again, from every state `replays` hold, the dimensions of the
     /// state normaliser that the prefill did not scale ([`StateNorm::refit_from`]), when the
     /// config asks for it ([`UpdateConfig::refit_unscaled_states`]); `episode` is the finished
-    /// episode's raw states (`[T, state_dim]`), tested for saturation when
-    /// [`UpdateConfig::refit_saturated_states`] is on. Returns whether anything was fitted.
+    /// episode's raw states (`[T, state_dim]`), tested for saturation under
+    /// [`StateTail::Refit`]. Returns whether anything was fitted.
     pub fn refit_state_norm(&mut self, replays: &[Replay], episode: &[f32]) -> bool {
         if !self.cfg.refit_unscaled_states {
             return false;
         }
-        let episode = if self.cfg.refit_saturated_states {
+        let episode = if self.cfg.state_tail == StateTail::Refit {
             episode
         } else {
             &[]

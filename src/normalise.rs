@@ -24,14 +24,52 @@
 //! the pole is horizontal). Past the clip the world model cannot tell values apart, and the
 //! reward these tasks pay turns on exactly those states. So a dimension past the clip on more
 //! than [`StateNorm::SATURATED`] of a finished episode's states joins [`StateNorm::refit`] as
-//! well ([`StateNorm::saturated`]). A dimension the policy keeps within the clip stays as the
-//! prefill fixed it.
+//! well ([`StateNorm::saturated`]) under [`StateTail::Refit`]. A dimension the policy keeps
+//! within the clip stays as the prefill fixed it.
+//!
+//! Refitting a dimension the policy drives makes its scale follow the policy: on
+//! cartpole-swingup a policy that spins the pole widens the angular velocity's std from 1.1 to
+//! 14 rad/s, and the slow velocities that balancing turns on shrink to a few hundredths. The
+//! default, [`StateTail::Squash`], keeps the prefill's scale and lets values past the clip go on
+//! logarithmically instead (`±(CLIP + ln(1 + |z| − CLIP))`: continuous, slope 1 at the clip,
+//! increasing), so no value is lost and the map never changes; within the clip it is the
+//! identity, so a run that never reaches the clip is the same under every tail.
 
 use serde::{Deserialize, Serialize};
 
 use crate::replay::{Replay, StateSums};
 
-/// Per-dimension affine normaliser `x ↦ clip((x − mean) / std, ±CLIP)`.
+/// What the normaliser does with a value past ±[`StateNorm::CLIP`] fitted stds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StateTail {
+    /// Clipped to ±CLIP: every value past it reads the same (the rule before 2026-12-25, and
+    /// what a configuration written before the choice reads as).
+    #[default]
+    Clip,
+    /// Clipped, and a dimension past the clip on more than [`StateNorm::SATURATED`] of a
+    /// finished episode's states is fitted again on the whole replay (its scale then follows
+    /// the policy's states).
+    Refit,
+    /// `±(CLIP + ln(1 + |z| − CLIP))` past the clip: increasing, slope 1 at the clip, the
+    /// prefill's scale kept (the default of new runs).
+    Squash,
+}
+
+impl StateTail {
+    /// `z` (a normalised value) under this tail.
+    pub fn map(self, z: f32) -> f32 {
+        let c = StateNorm::CLIP;
+        match self {
+            Self::Clip | Self::Refit => z.clamp(-c, c),
+            Self::Squash if z.abs() <= c => z,
+            Self::Squash => z.signum() * (c + (z.abs() - c).ln_1p()),
+        }
+    }
+}
+
+/// Per-dimension affine normaliser `x ↦ tail((x − mean) / std)`, the tail a clip to ±CLIP or a
+/// logarithm past it ([`StateTail`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StateNorm {
     /// Per-dimension mean.
@@ -40,8 +78,8 @@ pub struct StateNorm {
     pub std: Vec<f32>,
     /// The dimensions the prefill did not scale, ascending: spread below [`StateNorm::MIN_STD`]
     /// in the data of the first fit, over the episode starts wider than the fitted std, or
-    /// (with `UpdateConfig::refit_saturated_states`) past the clip on more than
-    /// [`StateNorm::SATURATED`] of an episode's states. [`StateNorm::refit_from`] fits them again (empty in a checkpoint
+    /// (under [`StateTail::Refit`]) past the clip on more than [`StateNorm::SATURATED`] of an
+    /// episode's states. [`StateNorm::refit_from`] fits them again (empty in a checkpoint
     /// written before this field).
     #[serde(default)]
     pub refit: Vec<usize>,
@@ -51,7 +89,7 @@ impl StateNorm {
     /// Floor of every standard deviation (a dimension constant in the prefill data is
     /// centred, not blown up).
     pub const MIN_STD: f32 = 1e-2;
-    /// Normalised values are clipped to ±CLIP.
+    /// Normalised values past ±CLIP are clipped, or squashed ([`StateTail`]).
     pub const CLIP: f32 = 10.0;
     /// The share of an episode's states past the clip above which a dimension is fitted again.
     pub const SATURATED: f64 = 0.01;
@@ -176,15 +214,16 @@ impl StateNorm {
         self.mean.len()
     }
 
-    /// Normalises rows of `dim()` values in place (a batch's `[B, T, d]` or one observation).
-    pub fn apply(&self, x: &mut [f32]) {
+    /// Normalises rows of `dim()` values in place (a batch's `[B, T, d]` or one observation),
+    /// values past the clip under `tail`.
+    pub fn apply(&self, x: &mut [f32], tail: StateTail) {
         let d = self.dim();
         if d == 0 {
             return;
         }
         for row in x.chunks_exact_mut(d) {
             for ((v, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
-                *v = ((*v - m) / s).clamp(-Self::CLIP, Self::CLIP);
+                *v = tail.map((*v - m) / s);
             }
         }
     }
@@ -245,7 +284,7 @@ mod tests {
         let moving = (norm.mean[0], norm.std[0]);
         // without the refit a later goal of −0.2 is saturated at the clip
         let mut x = [0.0, -0.2];
-        norm.apply(&mut x);
+        norm.apply(&mut x, StateTail::Clip);
         assert_eq!(x[1], -StateNorm::CLIP);
         // four episodes with four goals: the goal's scale comes from them
         assert!(norm.refit_from(&[&goal_task(4)], &[]));
@@ -254,7 +293,7 @@ mod tests {
         assert!((norm.mean[1] - m).abs() < 1e-5, "{} vs {m}", norm.mean[1]);
         assert!((norm.std[1] - sd).abs() < 1e-5, "{} vs {sd}", norm.std[1]);
         let mut x = [0.0, -0.2];
-        norm.apply(&mut x);
+        norm.apply(&mut x, StateTail::Clip);
         assert!(x[1].abs() < 2.0, "{}", x[1]);
         // the dimension the prefill scaled stays as the prefill fixed it
         assert_eq!((norm.mean[0], norm.std[0]), moving);
@@ -315,7 +354,7 @@ mod tests {
         });
         let episode = last_episode(&later, 100);
         let mut x = [10.0, 0.0];
-        norm.apply(&mut x);
+        norm.apply(&mut x, StateTail::Clip);
         assert_eq!(x[0], StateNorm::CLIP, "saturated before the refit");
         assert_eq!(norm.saturated(&episode), vec![0]);
         // without the episode's states only the starts are tested: nothing is listed
@@ -323,7 +362,7 @@ mod tests {
         assert!(norm.refit_from(&[&later], &episode));
         assert_eq!(norm.refit, vec![0]);
         let mut x = [10.0, 0.0];
-        norm.apply(&mut x);
+        norm.apply(&mut x, StateTail::Clip);
         assert!(x[0] < 2.5, "{}", x[0]);
         // the dimension within the clip stays as the prefill fixed it
         assert_eq!((norm.mean[1], norm.std[1]), held);
@@ -335,6 +374,45 @@ mod tests {
         assert!(norm.saturated(&few).is_empty());
         few[2] = 1e3;
         assert_eq!(norm.saturated(&few), vec![0]);
+    }
+
+    #[test]
+    fn the_squashed_tail_keeps_every_value_and_the_clip_range_as_it_was() {
+        let c = StateNorm::CLIP;
+        let squash = |z: f32| StateTail::Squash.map(z);
+        // within the clip the identity, so a run that never reaches it is the same
+        for z in [-c, -3.5, 0.0, 0.25, 9.99, c] {
+            assert_eq!(squash(z), z);
+            assert_eq!(StateTail::Clip.map(z), z);
+        }
+        // past it: increasing, odd, continuous with slope 1 at the clip, logarithmic
+        let zs: Vec<f32> = (0..400).map(|i| c + i as f32 * 0.5).collect();
+        assert!(zs.windows(2).all(|w| squash(w[1]) > squash(w[0])));
+        assert_eq!(squash(-25.0), -squash(25.0));
+        let h = 1e-3;
+        assert!(((squash(c + h) - squash(c)) / h - 1.0).abs() < 1e-2);
+        assert!((squash(c + (std::f32::consts::E - 1.0)) - (c + 1.0)).abs() < 1e-5);
+        assert!(squash(1e6) < 25.0);
+        // the clip reads every such value the same
+        assert_eq!(StateTail::Clip.map(25.0), StateTail::Clip.map(1e6));
+        assert_eq!(StateTail::Refit.map(-25.0), -c);
+        // on the normaliser: the squash keeps what the clip loses
+        let norm = StateNorm {
+            mean: vec![0.0],
+            std: vec![0.1],
+            refit: Vec::new(),
+        };
+        let (mut a, mut b) = ([2.0f32, 3.0], [2.0f32, 3.0]);
+        norm.apply(&mut a, StateTail::Clip);
+        norm.apply(&mut b, StateTail::Squash);
+        assert_eq!(a, [c, c]);
+        assert!(b[1] > b[0] && b[0] > c, "{b:?}");
+        // a tail's name in a configuration
+        assert_eq!(
+            serde_json::to_string(&StateTail::Squash).unwrap(),
+            "\"squash\""
+        );
+        assert_eq!(StateTail::default(), StateTail::Clip);
     }
 
     #[test]

@@ -390,20 +390,27 @@ mod tests {
         set(s).unwrap_err().to_string()
     }
 
-    /// A new run tests saturation in the state normaliser's refit; a run whose config was
-    /// written before that field resumes without it, under the rule it started with.
+    /// A new run squashes the states past the normaliser's clip; a run whose config was
+    /// written before that choice resumes clipping them, under the rule it started with.
     #[test]
-    fn the_saturation_refit_is_on_for_new_runs_and_off_for_older_configs() {
+    fn the_state_tail_is_squash_for_new_runs_and_clip_for_older_configs() {
+        use crate::normalise::StateTail;
         let c = cfg();
-        assert!(c.agent.update.refit_saturated_states);
+        assert_eq!(c.agent.update.state_tail, StateTail::Squash);
         let mut json = serde_json::to_value(&c).unwrap();
         let update = json["agent"]["update"].as_object_mut().unwrap();
-        assert_eq!(update.remove("refit_saturated_states"), Some(true.into()));
+        assert_eq!(update.remove("state_tail"), Some("squash".into()));
         let old: RunConfig = serde_json::from_value(json).unwrap();
-        assert!(!old.agent.update.refit_saturated_states);
+        assert_eq!(old.agent.update.state_tail, StateTail::Clip);
         assert!(old.agent.update.refit_unscaled_states);
-        let off = set(&["agent.update.refit_saturated_states=false"]).unwrap();
-        assert!(!off.agent.update.refit_saturated_states);
+        for (v, want) in [
+            ("\"refit\"", StateTail::Refit),
+            ("\"clip\"", StateTail::Clip),
+        ] {
+            let c = set(&[&format!("agent.update.state_tail={v}")]).unwrap();
+            assert_eq!(c.agent.update.state_tail, want);
+        }
+        assert!(err(&["agent.update.state_tail=\"log\""]).contains("overridden configuration"));
     }
 
     #[test]
