@@ -42,10 +42,7 @@ def replay_states(run):
     paths = files(run)
     if not paths:
         raise SystemExit(f"{run}: no replay chunks under replay/task-0")
-    rows = [read(p)[1] for p in paths]
-    states = np.concatenate([r["states"] for r in rows])
-    first = np.concatenate([r["first"] for r in rows]).astype(bool)
-    return states, first
+    return np.concatenate([read(p)[1]["states"] for p in paths])
 
 
 def shares(states, mean, std):
@@ -63,7 +60,7 @@ def main():
     a = ap.parse_args()
     ckpt, norm = state_norm(a.run)
     mean, std = np.array(norm["mean"]), np.array(norm["std"])
-    states, _ = replay_states(a.run)
+    states = replay_states(a.run)
     cols = {"replay": shares(states, mean, std), f"last {a.last}": shares(states[-a.last:], mean, std)}
     if a.traces:
         tr = [json.loads(line) for line in open(a.traces)]

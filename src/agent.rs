@@ -288,25 +288,22 @@ impl Agent {
 
     /// At an episode end: fits again, from every state `replays` hold, the dimensions of the
     /// state normaliser that the prefill did not scale ([`StateNorm::refit_from`]), when the
-    /// config asks for it ([`UpdateConfig::refit_unscaled_states`]); `episode` is the finished
-    /// episode's raw states (`[T, state_dim]`), tested for saturation under
-    /// [`StateTail::Refit`]. Returns whether anything was fitted.
-    pub fn refit_state_norm(&mut self, replays: &[Replay], episode: &[f32]) -> bool {
+    /// config asks for it ([`UpdateConfig::refit_unscaled_states`]); under [`StateTail::Refit`]
+    /// the finished episode (its `rows` newest rows in `replays[task]`) is tested for
+    /// saturation. Returns whether anything was fitted.
+    pub fn refit_state_norm(&mut self, replays: &[Replay], task: usize, rows: usize) -> bool {
         if !self.cfg.refit_unscaled_states {
             return false;
         }
-        let episode = if self.cfg.state_tail == StateTail::Refit {
-            episode
-        } else {
-            &[]
+        let Some(n) = &mut self.state_norm else {
+            return false;
         };
-        match &mut self.state_norm {
-            Some(n) => {
-                let refs: Vec<&Replay> = replays.iter().collect();
-                n.refit_from(&refs, episode)
-            }
-            None => false,
-        }
+        let episode = match (self.cfg.state_tail, replays.get(task)) {
+            (StateTail::Refit, Some(r)) => r.recent_states(rows),
+            _ => Vec::new(),
+        };
+        let refs: Vec<&Replay> = replays.iter().collect();
+        n.refit_from(&refs, &episode)
     }
 
     /// Whether the agent wants a state normaliser fitted and has none yet.

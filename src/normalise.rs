@@ -20,8 +20,8 @@
 //! A dimension the policy drives past the clip is fitted again too. The prefill's random actions
 //! barely move some states that a learned policy drives far (a running cheetah's forward speed,
 //! fitted to a std of 0.33 m/s, is past the clip at 3.2 m/s on 84% of the replay's states at
-//! 3.2·10⁵ env steps; a swung-up cart-pole's `cos` of the pole angle, fitted hanging down, is past it before
-//! the pole is horizontal). Past the clip the world model cannot tell values apart, and the
+//! 3.2·10⁵ env steps; a swung-up cart-pole's `cos` of the pole angle, fitted hanging down, is
+//! past it before the pole is horizontal). Past the clip the world model cannot tell values apart, and the
 //! reward these tasks pay turns on exactly those states. So a dimension past the clip on more
 //! than [`StateNorm::SATURATED`] of a finished episode's states joins [`StateNorm::refit`] as
 //! well ([`StateNorm::saturated`]) under [`StateTail::Refit`]. A dimension the policy keeps

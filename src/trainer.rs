@@ -518,9 +518,9 @@ impl Trainer {
             },
         )?;
         self.state.episodes += 1;
-        // the finished episode's rows (one per step and the reset's), for the saturation test
-        let episode = self.replays[task].recent_states(outcome.length + 1);
-        self.agent.refit_state_norm(&self.replays, &episode);
+        // the finished episode's rows: one per step and the reset's
+        self.agent
+            .refit_state_norm(&self.replays, task, outcome.length + 1);
         let mut m = Metrics::new();
         m.insert("return".into(), outcome.ret);
         m.insert("task".into(), task as f64);
