@@ -205,8 +205,22 @@ impl Trainer {
         };
         let cpath = dir.join("config.json");
         let resuming = cpath.exists();
+        let mut cfg = cfg;
         if resuming && writer {
-            let saved: RunConfig = read_json(&cpath)?;
+            let file: serde_json::Value = read_json(&cpath)?;
+            let saved: RunConfig = serde_json::from_value(file.clone())
+                .map_err(|e| Error::corrupt(&cpath, e.to_string()))?;
+            // a setting the saved file predates keeps the old run's value
+            let (adopted, taken) = cfg.adopt_unnamed(&file)?;
+            if !taken.is_empty() {
+                let said: Vec<String> = taken.iter().map(|(p, v)| format!("{p} = {v}")).collect();
+                eprintln!(
+                    "note: {} predates these settings, so the run resumes with its own: {}",
+                    cpath.display(),
+                    said.join(", ")
+                );
+            }
+            cfg = adopted;
             let changed = cfg.check_resume(&saved).map_err(|diff| {
                 Error::corrupt(
                     &cpath,

@@ -66,6 +66,64 @@ fn resume_continues_exactly() {
     let _ = std::fs::remove_dir_all(&b);
 }
 
+/// A run whose `config.json` was written before a setting existed (here the state normaliser's
+/// `state_tail`, which such a file reads as `clip` while a new run gets `squash`) resumes under
+/// its own rule from the current preset's configuration, instead of being refused as a
+/// different run, goes on exactly as it would have, and names the setting from then on.
+#[test]
+fn a_run_saved_before_a_setting_existed_resumes_under_its_own_value() {
+    use girl::normalise::StateTail;
+    let (a, b) = (tmp("older-a"), tmp("older-b"));
+    let cfg = |steps, tail| {
+        let mut c = tiny("native/reacher", Preset::Dreamer, steps);
+        c.prefill = 100;
+        c.agent.update.state_tail = tail;
+        c
+    };
+    assert_eq!(
+        tiny("native/reacher", Preset::Dreamer, 1)
+            .agent
+            .update
+            .state_tail,
+        StateTail::Squash
+    );
+    let mut t = Trainer::open(&b, cfg(300, StateTail::Clip))
+        .unwrap()
+        .quiet();
+    t.run().unwrap();
+    let want = t.weights().unwrap();
+    let mut t = Trainer::open(&a, cfg(200, StateTail::Clip))
+        .unwrap()
+        .quiet();
+    t.run().unwrap();
+    drop(t);
+    // the file as the build before the setting wrote it
+    let path = a.join("config.json");
+    let mut file: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    let update = file["agent"]["update"].as_object_mut().unwrap();
+    assert_eq!(update.remove("state_tail"), Some("clip".into()));
+    std::fs::write(&path, serde_json::to_vec_pretty(&file).unwrap()).unwrap();
+    // the current preset's configuration, squash and all, resumes it
+    let mut t = Trainer::open(&a, cfg(300, StateTail::Squash))
+        .unwrap()
+        .quiet();
+    t.run().unwrap();
+    assert_same_weights(&want, &t.weights().unwrap());
+    let written: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    assert_eq!(written["agent"]["update"]["state_tail"], "clip");
+    // a setting the file names is not adopted: a different rule is still a different run
+    drop(t);
+    let e = match Trainer::open(&a, cfg(300, StateTail::Refit)) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("a run with another state_tail resumed"),
+    };
+    assert!(e.contains("agent.update.state_tail"), "{e}");
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}
+
 /// A run whose entropy temperature is tuned (`actor_critic.entropy_target`) resumes with the
 /// temperature it had: N + resume + N equals 2N bit for bit.
 #[test]

@@ -310,6 +310,61 @@ impl RunConfig {
         out
     }
 
+    /// `self` with every setting that a saved `config.json` (`saved_file`, as read) does not
+    /// name taken from the run it describes, for a resume: a file written before a setting
+    /// existed reads it with the value that keeps the old run's behaviour (its serde default,
+    /// e.g. `agent.update.state_tail = clip`), where a new run gets the current default, and the
+    /// old run resumes under its own rule instead of being refused as a different run.
+    /// [`RESUME_SAFE`] settings keep `self`'s value. Returns the configuration and the paths
+    /// taken (those whose value changed), each with the value it took.
+    pub fn adopt_unnamed(
+        &self,
+        saved_file: &serde_json::Value,
+    ) -> Result<(RunConfig, Vec<(String, serde_json::Value)>)> {
+        fn walk(
+            path: &str,
+            ours: &mut serde_json::Value,
+            file: Option<&serde_json::Value>,
+            saved: &serde_json::Value,
+            taken: &mut Vec<(String, serde_json::Value)>,
+        ) {
+            use serde_json::Value::Object;
+            match (ours, file) {
+                (Object(o), Some(Object(f))) => {
+                    for (k, v) in o.iter_mut() {
+                        let p = if path.is_empty() {
+                            k.clone()
+                        } else {
+                            format!("{path}.{k}")
+                        };
+                        let s = saved.get(k).unwrap_or(&serde_json::Value::Null);
+                        walk(&p, v, f.get(k), s, taken);
+                    }
+                }
+                (_, Some(_)) => {}
+                (ours, None) => {
+                    if *ours != *saved && !RESUME_SAFE.contains(&path) {
+                        *ours = saved.clone();
+                        taken.push((path.to_string(), saved.clone()));
+                    }
+                }
+            }
+        }
+        let bad = |e: serde_json::Error| {
+            Error::from(TraitsError::invalid(
+                "config.json",
+                format!("the saved run configuration: {e}"),
+            ))
+        };
+        let saved: RunConfig = serde_json::from_value(saved_file.clone()).map_err(bad)?;
+        let saved = serde_json::to_value(&saved).map_err(bad)?;
+        let mut ours = serde_json::to_value(self).map_err(bad)?;
+        let mut taken = Vec::new();
+        walk("", &mut ours, Some(saved_file), &saved, &mut taken);
+        let cfg = serde_json::from_value(ours).map_err(bad)?;
+        Ok((cfg, taken))
+    }
+
     /// Checks that a resume with `self` may continue the run saved with `saved`: every
     /// difference must be one of [`RESUME_SAFE`]. Returns the differences (all safe); the error
     /// lists the others.
@@ -444,6 +499,36 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("`agent.rssm.obs.pixels` is null"), "{e}");
+    }
+
+    /// A resume takes from the saved file's run only what the file does not name and a resume
+    /// may not change; a safe setting and one the file names keep the new configuration's value.
+    #[test]
+    fn a_resume_adopts_only_what_the_saved_file_does_not_name() {
+        use crate::normalise::StateTail;
+        let mut file = serde_json::to_value(cfg()).unwrap();
+        file["agent"]["update"]
+            .as_object_mut()
+            .unwrap()
+            .remove("state_tail");
+        file["agent"]["actor_critic"]
+            .as_object_mut()
+            .unwrap()
+            .remove("actor_lr");
+        let ours = set(&["agent.actor_critic.actor_lr=0.001", "batch=9"]).unwrap();
+        let (adopted, taken) = ours.adopt_unnamed(&file).unwrap();
+        assert_eq!(
+            taken,
+            vec![("agent.update.state_tail".to_string(), "clip".into())]
+        );
+        assert_eq!(adopted.agent.update.state_tail, StateTail::Clip);
+        assert_eq!(adopted.agent.actor_critic.actor_lr, 0.001);
+        assert_eq!(adopted.batch, 9);
+        let saved: RunConfig = serde_json::from_value(file.clone()).unwrap();
+        assert_eq!(adopted.check_resume(&saved).unwrap_err(), vec!["batch"]);
+        // a file that names everything gives nothing
+        let full = serde_json::to_value(cfg()).unwrap();
+        assert!(ours.adopt_unnamed(&full).unwrap().1.is_empty());
     }
 
     #[test]
