@@ -206,6 +206,9 @@ impl Trainer {
         let cpath = dir.join("config.json");
         let resuming = cpath.exists();
         let mut cfg = cfg;
+        // the settings taken from a saved file that does not name them stay unnamed in it, so
+        // that every later resume takes them again
+        let mut unnamed = Vec::new();
         if resuming && writer {
             let file: serde_json::Value = read_json(&cpath)?;
             let saved: RunConfig = serde_json::from_value(file.clone())
@@ -221,6 +224,7 @@ impl Trainer {
                 );
             }
             cfg = adopted;
+            unnamed = taken.into_iter().map(|(p, _)| p).collect();
             let changed = cfg.check_resume(&saved).map_err(|diff| {
                 Error::corrupt(
                     &cpath,
@@ -237,7 +241,7 @@ impl Trainer {
             }
         }
         if writer {
-            write_json(&cpath, &cfg)?;
+            write_json(&cpath, &config::without(&cfg, &unnamed)?)?;
         }
         let opts = &cfg.env_options;
         let envs = cfg

@@ -69,7 +69,7 @@ fn resume_continues_exactly() {
 /// A run whose `config.json` was written before a setting existed (here the state normaliser's
 /// `state_tail`, which such a file reads as `clip` while a new run gets `squash`) resumes under
 /// its own rule from the current preset's configuration, instead of being refused as a
-/// different run, goes on exactly as it would have, and names the setting from then on.
+/// different run, goes on exactly as it would have, and resumes so again later.
 #[test]
 fn a_run_saved_before_a_setting_existed_resumes_under_its_own_value() {
     use girl::normalise::StateTail;
@@ -110,11 +110,24 @@ fn a_run_saved_before_a_setting_existed_resumes_under_its_own_value() {
         .quiet();
     t.run().unwrap();
     assert_same_weights(&want, &t.weights().unwrap());
+    // the file goes on not naming it, so every later resume takes it again
+    drop(t);
     let written: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
-    assert_eq!(written["agent"]["update"]["state_tail"], "clip");
+    assert!(written["agent"]["update"].get("state_tail").is_none());
+    assert!(written["agent"]["update"].get("wm_lr").is_some());
+    drop(Trainer::open(&a, cfg(300, StateTail::Squash)).unwrap());
     // a setting the file names is not adopted: a different rule is still a different run
-    drop(t);
+    std::fs::write(
+        &path,
+        serde_json::to_vec_pretty(&{
+            let mut f = written.clone();
+            f["agent"]["update"]["state_tail"] = "clip".into();
+            f
+        })
+        .unwrap(),
+    )
+    .unwrap();
     let e = match Trainer::open(&a, cfg(300, StateTail::Refit)) {
         Err(e) => e.to_string(),
         Ok(_) => panic!("a run with another state_tail resumed"),

@@ -392,6 +392,29 @@ fn task_ids(env: &str) -> Result<Vec<String>> {
     })
 }
 
+/// `cfg`'s JSON form without the settings at the dotted `paths` (a resumed run's file keeps not
+/// naming what [`RunConfig::adopt_unnamed`] took from it).
+pub(super) fn without(cfg: &RunConfig, paths: &[String]) -> Result<serde_json::Value> {
+    let mut v = serde_json::to_value(cfg).map_err(|e| {
+        Error::from(TraitsError::invalid(
+            "config.json",
+            format!("the run configuration: {e}"),
+        ))
+    })?;
+    for p in paths {
+        let (parent, last) = p.rsplit_once('.').unwrap_or(("", p));
+        let pointer: String = parent
+            .split('.')
+            .filter(|k| !k.is_empty())
+            .map(|k| format!("/{k}"))
+            .collect();
+        if let Some(obj) = v.pointer_mut(&pointer).and_then(|o| o.as_object_mut()) {
+            obj.remove(last);
+        }
+    }
+    Ok(v)
+}
+
 pub(super) fn make_env(id: &str, opts: &EnvOptions) -> Result<Box<dyn Env>> {
     Ok(girl_envs::make(id, opts)?)
 }
