@@ -214,7 +214,7 @@ impl Trainer {
             let saved: RunConfig = serde_json::from_value(file.clone())
                 .map_err(|e| Error::corrupt(&cpath, e.to_string()))?;
             // a setting the saved file predates keeps the old run's value
-            let (adopted, taken) = cfg.adopt_unnamed(&file)?;
+            let (adopted, taken) = cfg.adopt_unnamed(&saved, &file)?;
             if !taken.is_empty() {
                 let said: Vec<String> = taken.iter().map(|(p, v)| format!("{p} = {v}")).collect();
                 eprintln!(

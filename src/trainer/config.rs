@@ -310,8 +310,9 @@ impl RunConfig {
         out
     }
 
-    /// `self` with every setting that a saved `config.json` (`saved_file`, as read) does not
-    /// name taken from the run it describes, for a resume: a file written before a setting
+    /// `self` with every setting that a saved `config.json` (`saved_file`, as read, and
+    /// `saved`, the configuration it deserialises to) does not name taken from `saved`, for a
+    /// resume: a file written before a setting
     /// existed reads it with the value that keeps the old run's behaviour (its serde default,
     /// e.g. `agent.update.state_tail = clip`), where a new run gets the current default, and the
     /// old run resumes under its own rule instead of being refused as a different run.
@@ -319,6 +320,7 @@ impl RunConfig {
     /// taken (those whose value changed), each with the value it took.
     pub fn adopt_unnamed(
         &self,
+        saved: &RunConfig,
         saved_file: &serde_json::Value,
     ) -> Result<(RunConfig, Vec<(String, serde_json::Value)>)> {
         fn walk(
@@ -350,18 +352,11 @@ impl RunConfig {
                 }
             }
         }
-        let bad = |e: serde_json::Error| {
-            Error::from(TraitsError::invalid(
-                "config.json",
-                format!("the saved run configuration: {e}"),
-            ))
-        };
-        let saved: RunConfig = serde_json::from_value(saved_file.clone()).map_err(bad)?;
-        let saved = serde_json::to_value(&saved).map_err(bad)?;
-        let mut ours = serde_json::to_value(self).map_err(bad)?;
+        let saved = json_form(saved)?;
+        let mut ours = json_form(self)?;
         let mut taken = Vec::new();
         walk("", &mut ours, Some(saved_file), &saved, &mut taken);
-        let cfg = serde_json::from_value(ours).map_err(bad)?;
+        let cfg = serde_json::from_value(ours).map_err(config_json_error)?;
         Ok((cfg, taken))
     }
 
@@ -392,15 +387,19 @@ fn task_ids(env: &str) -> Result<Vec<String>> {
     })
 }
 
+fn config_json_error(e: serde_json::Error) -> Error {
+    TraitsError::invalid("config.json", format!("the run configuration: {e}")).into()
+}
+
+/// `cfg` as the JSON `config.json` holds.
+fn json_form(cfg: &RunConfig) -> Result<serde_json::Value> {
+    serde_json::to_value(cfg).map_err(config_json_error)
+}
+
 /// `cfg`'s JSON form without the settings at the dotted `paths` (a resumed run's file keeps not
 /// naming what [`RunConfig::adopt_unnamed`] took from it).
 pub(super) fn without(cfg: &RunConfig, paths: &[String]) -> Result<serde_json::Value> {
-    let mut v = serde_json::to_value(cfg).map_err(|e| {
-        Error::from(TraitsError::invalid(
-            "config.json",
-            format!("the run configuration: {e}"),
-        ))
-    })?;
+    let mut v = json_form(cfg)?;
     for p in paths {
         let (parent, last) = p.rsplit_once('.').unwrap_or(("", p));
         let pointer: String = parent
@@ -539,7 +538,8 @@ mod tests {
             .unwrap()
             .remove("actor_lr");
         let ours = set(&["agent.actor_critic.actor_lr=0.001", "batch=9"]).unwrap();
-        let (adopted, taken) = ours.adopt_unnamed(&file).unwrap();
+        let saved: RunConfig = serde_json::from_value(file.clone()).unwrap();
+        let (adopted, taken) = ours.adopt_unnamed(&saved, &file).unwrap();
         assert_eq!(
             taken,
             vec![("agent.update.state_tail".to_string(), "clip".into())]
@@ -547,11 +547,10 @@ mod tests {
         assert_eq!(adopted.agent.update.state_tail, StateTail::Clip);
         assert_eq!(adopted.agent.actor_critic.actor_lr, 0.001);
         assert_eq!(adopted.batch, 9);
-        let saved: RunConfig = serde_json::from_value(file.clone()).unwrap();
         assert_eq!(adopted.check_resume(&saved).unwrap_err(), vec!["batch"]);
         // a file that names everything gives nothing
         let full = serde_json::to_value(cfg()).unwrap();
-        assert!(ours.adopt_unnamed(&full).unwrap().1.is_empty());
+        assert!(ours.adopt_unnamed(&cfg(), &full).unwrap().1.is_empty());
     }
 
     #[test]
