@@ -67,7 +67,7 @@ args=(--seeds "$SEEDS" --steps "$STEPS" ${PEERS:+--peers "$PEERS"} --out "$OUT" 
 restore() {
     if [ -d "$SNAPSHOT" ]; then
         mkdir -p "$OUT"
-        [ -f "$OUT/grid.json" ] || cp "$SNAPSHOT/grid.json" "$OUT/grid.json"
+        [ -f "$OUT/grid.json" ] || [ ! -f "$SNAPSHOT/grid.json" ] || cp "$SNAPSHOT/grid.json" "$OUT/grid.json"
         # finished runs: a partial run of the same cell in OUT gives way to the finished one
         while IFS= read -r res; do
             run=$(dirname "$res")

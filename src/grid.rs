@@ -173,22 +173,105 @@ impl GridSpec {
     }
 
     /// Saves the spec as `out/grid.json`, or checks it against the one saved there: a grid
-    /// directory holds one grid.
+    /// directory holds one grid's settings. Its axes (methods, tasks, seeds) may change: a cell's
+    /// run directory and configuration depend only on the cell and the settings, so a grid
+    /// grown by a seed or narrowed to some tasks resumes every run it keeps (each run's own
+    /// `config.json` is still checked when it opens). Then `grid.json` is rewritten and a note
+    /// names the change; any other difference is refused, naming the settings that differ.
     pub fn save_or_check(&self, out: &Path) -> Result<()> {
         self.validate()?;
         let path = out.join("grid.json");
         if path.exists() {
             let saved: GridSpec = read_json(&path)?;
-            if &saved != self {
+            if &saved == self {
+                return Ok(());
+            }
+            let settings = self.settings_differing_from(&saved);
+            if !settings.is_empty() {
                 return Err(Error::corrupt(
                     &path,
-                    "a different grid lives here: use another --out, or the same settings",
+                    format!(
+                        "a grid with other settings lives here ({} differ): use another --out, \
+                         or the same settings",
+                        settings.join(", ")
+                    ),
                 ));
             }
-            return Ok(());
+            eprintln!(
+                "note: {} changes the grid's {}; the runs of the cells it keeps resume",
+                path.display(),
+                self.axes_differing_from(&saved).join(", ")
+            );
+            return write_json(&path, self);
         }
         std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
         write_json(&path, self)
+    }
+
+    /// The settings (every field but the axes) on which `self` and `other` differ.
+    fn settings_differing_from(&self, other: &GridSpec) -> Vec<&'static str> {
+        // destructured whole, so that a new field must be placed on one side or the other
+        let GridSpec {
+            methods: _,
+            tasks: _,
+            seeds: _,
+            size,
+            steps,
+            prefill,
+            env_options,
+            dinov2,
+            eval_episodes,
+            dfm_horizons,
+            dfm_episodes,
+            overrides,
+        } = other;
+        [
+            ("size", self.size == *size),
+            ("steps", self.steps == *steps),
+            ("prefill", self.prefill == *prefill),
+            ("env_options", self.env_options == *env_options),
+            ("dinov2", self.dinov2 == *dinov2),
+            ("eval_episodes", self.eval_episodes == *eval_episodes),
+            ("dfm_horizons", self.dfm_horizons == *dfm_horizons),
+            ("dfm_episodes", self.dfm_episodes == *dfm_episodes),
+            ("overrides", self.overrides == *overrides),
+        ]
+        .into_iter()
+        .filter_map(|(name, same)| (!same).then_some(name))
+        .collect()
+    }
+
+    /// The axes on which `self` and `other` differ, each as `name [old] → [new]`.
+    fn axes_differing_from(&self, other: &GridSpec) -> Vec<String> {
+        fn names<T: std::fmt::Display>(xs: impl IntoIterator<Item = T>) -> String {
+            xs.into_iter()
+                .map(|x| x.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
+        let mut out = Vec::new();
+        if self.methods != other.methods {
+            out.push(format!(
+                "methods [{}] → [{}]",
+                names(other.methods.iter().map(|m| m.name())),
+                names(self.methods.iter().map(|m| m.name()))
+            ));
+        }
+        if self.tasks != other.tasks {
+            out.push(format!(
+                "tasks [{}] → [{}]",
+                names(&other.tasks),
+                names(&self.tasks)
+            ));
+        }
+        if self.seeds != other.seeds {
+            out.push(format!(
+                "seeds [{}] → [{}]",
+                names(&other.seeds),
+                names(&self.seeds)
+            ));
+        }
+        out
     }
 
     /// Loads `out/grid.json`.

@@ -16,7 +16,8 @@
 # system every node sees), FEATURES (cargo features; default "gymnasium", add "cuda" for GPUs),
 # DEVICE (cpu or cuda; with cuda every run gets --set device=cuda:0, the task's one GPU).
 # Arguments after the script are passed to the example (the grid's flags; --help lists them).
-# The same grid spec must be given to every task and to the report (grid.json refuses another).
+# The same grid spec must be given to every task and to the report: --shard I/N deals the cells
+# by their place in the grid (grid.json refuses other settings; other axes rewrite it).
 #SBATCH --job-name=girl-grid
 #SBATCH --requeue
 #SBATCH --signal=B:TERM@300

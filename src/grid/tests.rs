@@ -85,3 +85,42 @@ fn a_task_without_a_reference_waits_for_its_first_finished_run() {
     run.final_return = random - 1.0;
     assert!(normalisation(&spec, &[run], 2).is_err());
 }
+
+#[test]
+fn a_grid_may_change_its_axes_but_not_its_settings() {
+    let out = std::env::temp_dir().join(format!("girl-grid-axes-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let three = one_seed(
+        Preset::Dreamer,
+        vec![
+            "debug/line".into(),
+            "native/reach".into(),
+            "native/reacher".into(),
+        ],
+    );
+    three.save_or_check(&out).unwrap();
+    three.save_or_check(&out).unwrap();
+    // narrowed to two tasks and grown by a seed and a method: accepted, and written
+    let mut grown = three.clone();
+    grown.tasks.remove(1);
+    grown.seeds.push(1);
+    grown.methods.push(Preset::Girl);
+    grown.save_or_check(&out).unwrap();
+    assert_eq!(GridSpec::load(&out).unwrap(), grown);
+    assert_eq!(
+        grown.axes_differing_from(&three),
+        [
+            "methods [Dreamer] → [Dreamer, GIRL]",
+            "tasks [debug/line, native/reach, native/reacher] → [debug/line, native/reacher]",
+            "seeds [0] → [0, 1]"
+        ]
+    );
+    // another budget or override is another grid: refused by name, and the file is kept
+    let mut other = grown.clone();
+    other.steps = 2;
+    other.overrides.push("eval_every=1".into());
+    let err = other.save_or_check(&out).unwrap_err().to_string();
+    assert!(err.contains("steps, overrides differ"), "{err}");
+    assert_eq!(GridSpec::load(&out).unwrap(), grown);
+    std::fs::remove_dir_all(&out).unwrap();
+}
