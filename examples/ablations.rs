@@ -53,6 +53,6 @@ fn main() -> anyhow::Result<()> {
         out: PathBuf::from("runs/ablations"),
         eval_episodes: 5,
     };
-    grid.main(&defaults)?;
+    common::unless_stopped(grid.main(&defaults))?;
     Ok(())
 }

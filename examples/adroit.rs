@@ -34,6 +34,6 @@ fn main() -> anyhow::Result<()> {
         out: PathBuf::from("runs/adroit"),
         eval_episodes: 5,
     };
-    grid.main(&defaults)?;
+    common::unless_stopped(grid.main(&defaults))?;
     Ok(())
 }

@@ -54,6 +54,6 @@ fn main() -> anyhow::Result<()> {
         out: PathBuf::from("runs/dmc"),
         eval_episodes: 5,
     };
-    grid.main(&defaults)?;
+    common::unless_stopped(grid.main(&defaults))?;
     Ok(())
 }

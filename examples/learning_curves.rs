@@ -79,6 +79,17 @@ struct Args {
 }
 
 fn main() -> Result<()> {
+    // a stop request (every run checkpointed) ends the suite with 0, as `girl train` does
+    match run() {
+        Err(e) if matches!(e.downcast_ref(), Some(girl::Error::Interrupted { .. })) => {
+            eprintln!("{e}");
+            Ok(())
+        }
+        r => r,
+    }
+}
+
+fn run() -> Result<()> {
     girl_nn::runtime::configure()?;
     let mut args = Args::parse();
     if args.eval_every == 0 {

@@ -15,6 +15,20 @@ use girl::{Error, Result};
 use girl_envs::EnvOptions;
 use girl_eval::Bootstrap;
 
+/// A grid's result, where a stop request (SIGINT or SIGTERM: each run checkpointed at the end of
+/// its episode) is not a failure: its message goes to stderr and `None` comes back, so that the
+/// example exits with 0 as `girl train` does (a scheduler's stop before its time limit ends the
+/// task cleanly); the same command resumes.
+pub fn unless_stopped<T>(r: Result<T>) -> Result<Option<T>> {
+    match r {
+        Err(e @ Error::Interrupted { .. }) => {
+            eprintln!("{e}");
+            Ok(None)
+        }
+        r => r.map(Some),
+    }
+}
+
 /// Observations, as a flag.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ObsFlag {
