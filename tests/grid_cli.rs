@@ -237,3 +237,14 @@ fn learning_curves_gather_every_run_and_a_peer_into_curves_tables_and_scores() {
     assert_eq!(scores.get("SAC").unwrap().num_runs(), 1);
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// A stop request ends a grid example with status 0 (its message on stderr); any other error
+/// is still an error.
+#[test]
+fn a_stop_request_is_not_a_failure_of_the_grid() {
+    let stopped: girl::Result<()> = Err(girl::Error::Interrupted { env_step: 7 });
+    assert!(matches!(common::unless_stopped(stopped), Ok(None)));
+    assert!(matches!(common::unless_stopped(Ok(3)), Ok(Some(3))));
+    let failed: girl::Result<()> = Err(girl::Error::corrupt("x", "y"));
+    assert!(common::unless_stopped(failed).is_err());
+}
