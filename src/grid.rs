@@ -297,7 +297,25 @@ pub fn run_cell(spec: &GridSpec, out: &Path, cell: &Cell, quiet: bool) -> Result
         return load_result(&rpath);
     }
     let started = Instant::now();
-    let mut t = Trainer::open(&dir, spec.config(cell)?)?;
+    let t = Trainer::open(&dir, spec.config(cell)?)?;
+    finish_cell(spec, cell, t, &rpath, started, quiet)
+}
+
+/// Trains the cell that `t` holds open (and locked) to its end, evaluates it and writes
+/// `rpath`. A cell that another runner finished between [`run_cell`]'s first look and the lock
+/// that [`Trainer::open`] took keeps that runner's result: the check is repeated under the lock,
+/// since a second pass would overwrite the first one's wall time with its own few seconds.
+fn finish_cell(
+    spec: &GridSpec,
+    cell: &Cell,
+    mut t: Trainer,
+    rpath: &Path,
+    started: Instant,
+    quiet: bool,
+) -> Result<CellResult> {
+    if rpath.exists() {
+        return load_result(rpath);
+    }
     if quiet {
         t = t.quiet();
     }
@@ -318,7 +336,7 @@ pub fn run_cell(spec: &GridSpec, out: &Path, cell: &Cell, quiet: bool) -> Result
         success_rate: eval.get("success_rate").copied(),
         dfm,
     };
-    write_json(&rpath, &result)?;
+    write_json(rpath, &result)?;
     Ok(result)
 }
 

@@ -124,3 +124,32 @@ fn a_grid_may_change_its_axes_but_not_its_settings() {
     assert_eq!(GridSpec::load(&out).unwrap(), grown);
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn a_cell_another_runner_finished_before_the_lock_keeps_its_result() {
+    let out = std::env::temp_dir().join(format!("girl-grid-race-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let mut spec = one_seed(Preset::Dreamer, vec!["native/reacher".into()]);
+    spec.steps = 150;
+    spec.prefill = Some(100);
+    spec.overrides = vec!["batch=4".into(), "seq=8".into()];
+    let cell = spec.cells().remove(0);
+    let dir = spec.run_dir(&out, &cell);
+    let rpath = result_path(&dir);
+    let first = run_cell(&spec, &out, &cell, true).unwrap();
+    // the other runner's result, written after this runner found none and before its lock
+    let theirs = CellResult {
+        wall_s: 1234.5,
+        ..first
+    };
+    write_json(&rpath, &theirs).unwrap();
+    let t = Trainer::open(&dir, spec.config(&cell).unwrap()).unwrap();
+    let got = finish_cell(&spec, &cell, t, &rpath, Instant::now(), true).unwrap();
+    assert_eq!(got, theirs);
+    assert_eq!(
+        load_result(&rpath).unwrap(),
+        theirs,
+        "result.json left as it was"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
